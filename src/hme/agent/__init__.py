@@ -1,0 +1,1 @@
+"""The autotelic agent: goal memory, semantic graph and planner, goal selection, competence."""

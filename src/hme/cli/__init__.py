@@ -1,0 +1,24 @@
+"""Command-line entry point ``hme``.
+
+Each module in :data:`COMMAND_MODULES` registers its commands on the shared Typer app when imported;
+they are imported only when the CLI runs, so ``import hme`` stays light.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from hme.cli.app import app
+
+COMMAND_MODULES: tuple[str, ...] = (
+)
+
+
+def main() -> None:
+    """Run the ``hme`` command line."""
+    for name in COMMAND_MODULES:
+        importlib.import_module(name)
+    app()
+
+
+__all__ = ["app", "main"]

@@ -1,0 +1,13 @@
+"""The ``hme`` Typer application; command modules attach their commands to :data:`app`."""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="hme",
+    help="Help Me Explore: train and evaluate autotelic agents with a social partner.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)

@@ -1,0 +1,1 @@
+"""Environments: Fetch Manipulate (MuJoCo, N blocks) and point mazes."""

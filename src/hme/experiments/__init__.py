@@ -1,0 +1,1 @@
+"""Experiments: configs, presets, sweeps and reports."""

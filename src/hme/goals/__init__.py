@@ -1,0 +1,1 @@
+"""Goal spaces of the social partner, evaluation classes, and the social partner itself."""

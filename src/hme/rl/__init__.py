@@ -1,0 +1,1 @@
+"""Reinforcement-learning parts: networks, SAC, hindsight relabelling, replay, normaliser."""

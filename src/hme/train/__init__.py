@@ -1,0 +1,1 @@
+"""Training: the loop, episode runners, evaluation, checkpoints, metrics."""
