@@ -1,0 +1,229 @@
+"""``hme train``, ``hme eval``, ``hme presets``, ``hme sweep`` and ``hme report``.
+
+Heavy modules (torch, the trainers) are imported inside the commands, so ``hme --help`` stays fast.
+Configuration problems exit with status 2 and a message; failed runs with status 1.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from hme.cli.app import app
+
+T = TypeVar("T")
+
+
+def _fail(message: str, code: int) -> typer.Exit:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    return typer.Exit(code)
+
+
+def _guarded(action: Callable[[], T]) -> T:
+    """Run ``action``, turning the project's expected errors into a message and an exit status."""
+    from hme.experiments.config import ConfigError
+    from hme.train.run_dir import CheckpointError, RunDirError
+
+    try:
+        return action()
+    except (ConfigError, RunDirError) as exc:
+        raise _fail(str(exc), 2) from None
+    except (CheckpointError, FileNotFoundError, ValueError, TypeError) as exc:
+        raise _fail(str(exc), 1) from None
+
+
+def default_out_dir(preset: str, scale: str, seed: int) -> Path:
+    """``runs/<preset>-<scale>-seed<S>-<YYYYmmdd-HHMMSS>``."""
+    return Path("runs") / f"{preset}-{scale}-seed{seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+@app.command("train")
+def train(
+    preset: Annotated[
+        str | None, typer.Option("--preset", help="Condition to run (see `hme presets`).")
+    ] = None,
+    scale: Annotated[str, typer.Option("--scale", help="Size: paper (default) or tiny.")] = "paper",
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Run directory (default runs/<preset>-<scale>-seed<S>-<time>)."),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Run seed (default 0, written into the run).")
+    ] = None,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", help="Budget in epochs (overrides the preset's).")
+    ] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config value: key.sub=value (repeatable).")
+    ] = None,
+    device: Annotated[str | None, typer.Option("--device", help="cpu or cuda.")] = None,
+    resume: Annotated[
+        Path | None, typer.Option("--resume", help="Continue (or extend to --epochs) the run in DIR.")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Resume even if the config differs from the stored one.")
+    ] = False,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show the progress line.")
+    ] = True,
+) -> None:
+    """Train a preset in a new run directory, or resume one."""
+    from rich.console import Console
+
+    from hme.experiments.presets import resolve
+    from hme.train.runner import resume_config, run
+
+    console = Console(stderr=True)
+
+    def action() -> Any:
+        if resume is not None:
+            if out is not None:
+                raise typer.BadParameter("--out cannot be combined with --resume (the run directory is DIR)")
+            if preset is not None:
+                config = resolve(preset, scale, set_ or [], seed=seed, epochs=epochs, device=device)
+            else:
+                if seed is not None:
+                    raise typer.BadParameter(
+                        "--seed cannot change when resuming; it is part of the run's config"
+                    )
+                config = resume_config(resume, epochs=epochs, overrides=set_ or [], device=device)
+            return run(config, resume, resume=True, force=force, progress=progress, console=console)
+        if preset is None:
+            raise typer.BadParameter("give --preset NAME (see `hme presets`) or --resume DIR")
+        config = resolve(
+            preset, scale, set_ or [], seed=seed if seed is not None else 0, epochs=epochs, device=device
+        )
+        directory = out if out is not None else default_out_dir(preset, scale, config.seed)
+        return run(config, directory, progress=progress, console=console)
+
+    result = _guarded(action)
+    state = "finished" if result.finished else "stopped"
+    typer.echo(f"{state} at epoch {result.epoch}: {result.paths.root}")
+
+
+def _parse_options(items: list[str]) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise typer.BadParameter(f"--option expects key=value, got {item!r}")
+        try:
+            options[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            options[key] = raw
+    return options
+
+
+@app.command("eval")
+def evaluate(
+    run_dir: Annotated[Path, typer.Argument(help="Run directory.")],
+    goals: Annotated[
+        str | None, typer.Option("--goals", help="Goal set to evaluate on (trainer-specific, e.g. oracle).")
+    ] = None,
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="latest or epoch_<k>.")] = "latest",
+    option: Annotated[
+        list[str] | None, typer.Option("--option", help="Extra evaluation option key=value for the trainer.")
+    ] = None,
+    device: Annotated[str | None, typer.Option("--device", help="cpu or cuda (default: the run's).")] = None,
+) -> None:
+    """Evaluate a run's checkpoint; prints the metrics and saves them under DIR/evals/."""
+    from hme.train.runner import evaluate_run
+
+    options = _parse_options(option or [])
+    if goals is not None:
+        options["goals"] = goals
+    result = _guarded(lambda: evaluate_run(run_dir, options or None, checkpoint=checkpoint, device=device))
+    typer.echo(f"{run_dir} {result['checkpoint']} (epoch {result['epoch']}) options {result['options']}")
+    for key, value in result["metrics"].items():
+        typer.echo(f"  {key:<32} {value:.6g}" if isinstance(value, float) else f"  {key:<32} {value}")
+
+
+@app.command("presets")
+def presets() -> None:
+    """List every preset (one line each) and preset family (with its pattern)."""
+    from hme.experiments.presets import list_presets, load_preset_modules
+
+    singles, families = list_presets()
+    width = max([len(p.name) for p in singles] + [len(f.display) for f in families] + [10])
+    for preset in singles:
+        typer.echo(f"{preset.name:<{width}}  {preset.kind:<6}  {preset.description}")
+    for family in families:
+        typer.echo(
+            f"{family.display:<{width}}  {family.kind:<6}  {family.description} (e.g. {family.example})"
+        )
+    for _module_name, reason in sorted(load_preset_modules().items()):
+        typer.secho(f"note: {reason}; its presets are not listed", fg=typer.colors.YELLOW, err=True)
+
+
+@app.command("sweep")
+def sweep_command(
+    presets_: Annotated[
+        str, typer.Option("--presets", help="Comma-separated presets, e.g. hme-50,individual.")
+    ],
+    seeds: Annotated[int, typer.Option("--seeds", help="Number of seeds: runs seeds 0..K-1.")],
+    out: Annotated[Path, typer.Option("--out", help="Sweep directory; runs go to DIR/<preset>/seed<k>/.")],
+    scale: Annotated[str, typer.Option("--scale", help="paper or tiny.")] = "paper",
+    jobs: Annotated[int, typer.Option("--jobs", help="Runs at a time (one process each).")] = 1,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override for every run: key.sub=value (repeatable).")
+    ] = None,
+    epochs: Annotated[int | None, typer.Option("--epochs", help="Budget in epochs for every run.")] = None,
+    device: Annotated[str | None, typer.Option("--device", help="cpu or cuda.")] = None,
+) -> None:
+    """Run presets x seeds; re-running skips finished runs and resumes interrupted ones."""
+    from hme.experiments.sweep import JobResult, LocalProcessBackend, sweep
+
+    names = [name.strip() for name in presets_.split(",") if name.strip()]
+
+    def report(result: JobResult) -> None:
+        row = result.last_row
+        shown = " ".join(
+            f"{k}={row[k]:.3g}" for k in ("episodes", "global_sr", "known_goals", "coverage") if k in row
+        )
+        first_line = result.message.splitlines()[0] if result.message else ""
+        typer.echo(
+            f"{result.status:<8} {result.job.preset} seed{result.job.seed} {first_line} {shown}".rstrip()
+        )
+
+    results = _guarded(
+        lambda: sweep(
+            names,
+            seeds,
+            out,
+            scale=scale,
+            overrides=set_ or [],
+            epochs=epochs,
+            device=device,
+            backend=LocalProcessBackend(jobs),
+            on_result=report,
+        )
+    )
+    failed = [r for r in results if r.status == "failed"]
+    for result in failed:
+        typer.secho(f"failed: {result.job.out_dir}\n{result.message}", fg=typer.colors.RED, err=True)
+    typer.echo(f"{len(results) - len(failed)} of {len(results)} runs done under {out}")
+    if failed:
+        raise typer.Exit(1)
+
+
+@app.command("report")
+def report_command(
+    directory: Annotated[Path, typer.Argument(help="Directory holding run directories (e.g. a sweep).")],
+    reference: Annotated[
+        str | None, typer.Option("--reference", help="Preset the t-tests compare against.")
+    ] = None,
+    metric: Annotated[
+        list[str] | None, typer.Option("--metric", help="Metric to plot and tabulate (repeatable).")
+    ] = None,
+    x: Annotated[str, typer.Option("--x", help="X axis of the curves (a metrics column).")] = "episodes",
+) -> None:
+    """Write DIR/report/: curves, a final-value table with Welch t-tests, and kind-specific figures."""
+    from hme.experiments.report import write_report
+
+    path = _guarded(lambda: write_report(directory, reference=reference, metrics=metric or [], x=x))
+    typer.echo(f"report written to {path}")

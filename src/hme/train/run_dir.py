@@ -1,0 +1,375 @@
+"""Run directories: the resolved config, the metrics table, checkpoints, status, log and TensorBoard events.
+
+Layout of a run directory::
+
+    config.json            the resolved RunConfig
+    metrics.csv            one row per evaluation (epoch 0 = before training)
+    status.json            epoch of the latest checkpoint, the budget, finished or not
+    log.txt                the run's log
+    tensorboard/           TensorBoard events (every metrics column, global_step = epoch)
+    checkpoints/latest.pt  everything needed to resume (written every epoch)
+    checkpoints/epoch_<k>.pt   every ``checkpoint_every`` epochs, without the trainer's latest-only parts
+
+Every file is written atomically (temporary file in the same directory, fsync, ``os.replace``), so
+a crash leaves either the old or the new version, never a torn one. Checkpoints are pickles
+(``torch.save``): load only run directories you trust.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import logging
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+CHECKPOINT_FORMAT = 1
+LEADING_COLUMNS: tuple[str, ...] = ("epoch", "episodes", "env_steps", "updates", "wall_s")
+_DISK_MARGIN_BYTES = 8 * 2**20
+
+
+class RunDirError(ValueError):
+    """A run directory that cannot be used as asked (exists, is not a run, has no config)."""
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that is missing, unreadable or cannot be written."""
+
+
+@dataclass(frozen=True)
+class RunPaths:
+    """The paths of one run directory (nothing is created by constructing it)."""
+
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.json"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def status(self) -> Path:
+        return self.root / "status.json"
+
+    @property
+    def log(self) -> Path:
+        return self.root / "log.txt"
+
+    @property
+    def tensorboard(self) -> Path:
+        return self.root / "tensorboard"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    @property
+    def latest(self) -> Path:
+        return self.checkpoints / "latest.pt"
+
+    def periodic(self, epoch: int) -> Path:
+        """``checkpoints/epoch_<epoch>.pt``."""
+        return self.checkpoints / f"epoch_{epoch}.pt"
+
+    def checkpoint(self, name: str) -> Path:
+        """A checkpoint by name: ``latest`` or ``epoch_<k>`` (with or without ``.pt``)."""
+        stem = name.removesuffix(".pt")
+        if stem != "latest" and not (stem.startswith("epoch_") and stem[6:].isdigit()):
+            raise ValueError(f"checkpoint name must be 'latest' or 'epoch_<k>', got {name!r}")
+        return self.checkpoints / f"{stem}.pt"
+
+
+def is_run_dir(path: Path) -> bool:
+    """True when ``path`` holds a ``config.json`` and a ``metrics.csv``."""
+    paths = RunPaths(Path(path))
+    return paths.config.is_file() and paths.metrics.is_file()
+
+
+# ----------------------------------------------------------------------------------------------
+# Atomic writes
+
+
+def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write ``path`` through ``write(file)`` into a temporary sibling, fsync it, then ``os.replace`` it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp_name)
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Atomically write ``text`` (UTF-8) to ``path``."""
+    atomic_write(path, lambda handle: handle.write(text.encode("utf-8")))
+
+
+def _fsync_dir(directory: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Atomically write ``data`` as indented JSON."""
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: Path) -> Any:
+    """Read a JSON file, with an error naming the file when it is missing or malformed."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RunDirError(f"{path} does not exist") from None
+    except json.JSONDecodeError as exc:
+        raise RunDirError(f"{path} is not valid JSON: {exc}") from None
+
+
+def read_config_json(root: Path) -> dict[str, Any]:
+    """The run's ``config.json`` as plain data (no trainer import needed)."""
+    paths = RunPaths(Path(root))
+    if not paths.config.is_file():
+        raise RunDirError(f"{root} is not a run directory: it has no config.json")
+    data = read_json(paths.config)
+    if not isinstance(data, dict):
+        raise RunDirError(f"{paths.config} does not hold a config object")
+    return data
+
+
+def read_status(root: Path) -> dict[str, Any] | None:
+    """The run's ``status.json`` (epoch of the latest checkpoint, epochs, finished), or None if absent."""
+    path = RunPaths(Path(root)).status
+    return read_json(path) if path.is_file() else None
+
+
+# ----------------------------------------------------------------------------------------------
+# Metrics
+
+
+def format_value(value: Any) -> str:
+    """A metrics cell: ints as ints, floats with ``repr`` (exact round trip), NaN as ``nan``."""
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return str(int(value))
+    if isinstance(value, int):
+        return str(value)
+    value = float(value)
+    if math.isnan(value):
+        return "nan"
+    return repr(value)
+
+
+class MetricsFile:
+    """``metrics.csv``: one row per evaluation; each append is fsynced; columns can grow.
+
+    A row with a column the file does not have yet rewrites the file atomically with the union of
+    the columns (older rows get empty cells). Column order: :data:`LEADING_COLUMNS`, then first seen.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.columns: list[str] = []
+        if self.path.is_file():
+            with self.path.open(newline="", encoding="utf-8") as handle:
+                header = next(csv.reader(handle), None)
+            self.columns = list(header or [])
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        """Append one row (flushed and fsynced before returning)."""
+        new = [key for key in row if key not in self.columns]
+        if new or not self.path.is_file():
+            self._rewrite(self.read_raw(), extra_columns=new, last=row)
+            return
+        with self.path.open("a", newline="", encoding="utf-8") as handle:
+            csv.writer(handle).writerow([format_value(row.get(column)) for column in self.columns])
+            handle.flush()
+            os.fsync(handle.fileno())
+
+    def truncate_after(self, epoch: int) -> int:
+        """Drop rows whose epoch is greater than ``epoch``; returns how many were dropped."""
+        rows = self.read_raw()
+        kept = [row for row in rows if int(row["epoch"]) <= epoch]
+        if len(kept) != len(rows):
+            self._rewrite(kept, extra_columns=[], last=None)
+        return len(rows) - len(kept)
+
+    def read_raw(self) -> list[dict[str, str]]:
+        """The rows as strings, exactly as stored."""
+        if not self.path.is_file():
+            return []
+        with self.path.open(newline="", encoding="utf-8") as handle:
+            return list(csv.DictReader(handle))
+
+    def _rewrite(
+        self, rows: list[dict[str, str]], extra_columns: list[str], last: Mapping[str, Any] | None
+    ) -> None:
+        columns = list(self.columns) + list(extra_columns)
+        leading = [c for c in LEADING_COLUMNS if c in columns]
+        columns = leading + [c for c in columns if c not in leading]
+        buffer = io.StringIO()
+        writer = csv.writer(buffer)
+        writer.writerow(columns)
+        for row in rows:
+            writer.writerow([row.get(column) or "" for column in columns])
+        if last is not None:
+            writer.writerow([format_value(last.get(column)) for column in columns])
+        atomic_write_text(self.path, buffer.getvalue())
+        self.columns = columns
+
+
+def read_metrics(path: Path) -> list[dict[str, float]]:
+    """``metrics.csv`` (or a run directory) as rows of floats; empty cells are NaN."""
+    path = Path(path)
+    if path.is_dir():
+        path = RunPaths(path).metrics
+    if not path.is_file():
+        raise RunDirError(f"{path} does not exist")
+    return [
+        {key: float(value) if value not in ("", None) else math.nan for key, value in row.items()}
+        for row in MetricsFile(path).read_raw()
+    ]
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints
+
+
+def estimate_nbytes(value: Any) -> int:
+    """Rough serialised size of a state: array and tensor bytes plus a little per Python object."""
+    nbytes = getattr(value, "nbytes", None)
+    if isinstance(nbytes, int):
+        return nbytes
+    if hasattr(value, "element_size") and hasattr(value, "numel"):
+        return int(value.element_size() * value.numel())
+    if isinstance(value, bytes | bytearray | str):
+        return len(value)
+    if isinstance(value, Mapping):
+        return sum(estimate_nbytes(k) + estimate_nbytes(v) for k, v in value.items())
+    if isinstance(value, list | tuple | set | frozenset):
+        return sum(estimate_nbytes(v) for v in value) + 8 * len(value)
+    return 16
+
+
+def check_free_disk(directory: Path, needed: int) -> None:
+    """Raise :class:`CheckpointError` when ``directory``'s file system has less than ``needed`` bytes free."""
+    free = shutil.disk_usage(directory).free
+    if free < needed + _DISK_MARGIN_BYTES:
+        raise CheckpointError(
+            f"not enough free disk space in {directory} to write a checkpoint: need about "
+            f"{(needed + _DISK_MARGIN_BYTES) / 2**20:.1f} MiB, {free / 2**20:.1f} MiB free; free some space "
+            "(or set checkpoint_every=0 to keep only latest.pt) and resume with `hme train --resume`"
+        )
+
+
+def save_checkpoint(path: Path, checkpoint: Mapping[str, Any]) -> None:
+    """Atomically ``torch.save`` ``checkpoint`` to ``path`` after checking the free disk space."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    check_free_disk(path.parent, estimate_nbytes(checkpoint))
+    try:
+        atomic_write(path, lambda handle: torch.save(dict(checkpoint), handle))
+    except OSError as exc:
+        raise CheckpointError(f"could not write checkpoint {path}: {exc}") from exc
+
+
+def build_checkpoint(
+    *,
+    epoch: int,
+    config: Mapping[str, Any],
+    runner: Mapping[str, Any],
+    trainer: Mapping[str, Any],
+    drop: frozenset[str] = frozenset(),
+) -> dict[str, Any]:
+    """The checkpoint dict; ``drop`` removes the trainer's latest-only parts (for periodic checkpoints)."""
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "epoch": epoch,
+        "config": dict(config),
+        "runner": dict(runner),
+        "trainer": {key: value for key, value in trainer.items() if key not in drop},
+    }
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Load a checkpoint written by :func:`save_checkpoint` (tensors on the CPU).
+
+    A missing, truncated or foreign file raises :class:`CheckpointError` naming the file.
+    """
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch and pickle raise many types for a truncated or foreign file
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__}: {exc}); the run cannot "
+            "resume from it: restart the run in a new directory, or evaluate an older epoch with "
+            "`hme eval DIR --checkpoint epoch_<k>`"
+        ) from exc
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not an hme checkpoint of format {CHECKPOINT_FORMAT}")
+    missing = [key for key in ("epoch", "config", "runner", "trainer") if key not in data]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} lacks {', '.join(missing)}")
+    return data
+
+
+# ----------------------------------------------------------------------------------------------
+# Logging
+
+_LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+@contextlib.contextmanager
+def run_logging(paths: RunPaths, console: Console | None = None) -> Iterator[logging.Logger]:
+    """Send the ``hme`` loggers to ``log.txt`` (appending) and, when ``console`` is given, to it via rich."""
+    logger = logging.getLogger("hme")
+    handlers: list[logging.Handler] = []
+    file_handler = logging.FileHandler(paths.log, mode="a", encoding="utf-8")
+    file_handler.setFormatter(logging.Formatter(_LOG_FORMAT))
+    handlers.append(file_handler)
+    if console is not None:
+        from rich.logging import RichHandler
+
+        handlers.append(RichHandler(console=console, show_path=False, markup=False))
+    previous_level = logger.level
+    logger.setLevel(logging.INFO)
+    for handler in handlers:
+        logger.addHandler(handler)
+    try:
+        yield logger.getChild("run")
+    finally:
+        for handler in handlers:
+            logger.removeHandler(handler)
+            handler.close()
+        logger.setLevel(previous_level)

@@ -1,0 +1,470 @@
+"""The experiment runner: one run directory, one trainer, the epoch loop, metrics, checkpoints, resume.
+
+``run(config, out_dir)`` evaluates once before training (epoch 0) and then, for each epoch:
+``trainer.train_epoch(epoch)`` -> ``trainer.evaluate()`` -> one fsynced ``metrics.csv`` row ->
+``checkpoints/latest.pt`` (and ``epoch_<k>.pt`` every ``checkpoint_every`` epochs) -> ``status.json``.
+A run killed at any moment resumes from its latest checkpoint; rows written after that checkpoint
+are dropped and recomputed, so the resumed run's rows equal an uninterrupted run's.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import re
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hme.experiments.config import (
+    ConfigError,
+    RunConfig,
+    apply_overrides,
+    build_config,
+    config_differences,
+    from_json_dict,
+    to_json_dict,
+)
+from hme.train.run_dir import (
+    CheckpointError,
+    MetricsFile,
+    RunDirError,
+    RunPaths,
+    build_checkpoint,
+    load_checkpoint,
+    read_config_json,
+    run_logging,
+    save_checkpoint,
+    write_json,
+)
+from hme.train.trainer import (
+    REQUIRED_TRAIN_KEYS,
+    Trainer,
+    TrainerContext,
+    check_metrics,
+    get_trainer,
+)
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+#: Metrics shown on the progress line when the trainer reports them.
+PROGRESS_KEYS: tuple[tuple[str, str], ...] = (
+    ("global_sr", "SR"),
+    ("known_goals", "known"),
+    ("coverage", "coverage"),
+    ("social_fraction", "social"),
+)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`run` leaves behind: the directory, the last epoch done and its metrics row."""
+
+    paths: RunPaths
+    epoch: int
+    last_row: dict[str, float]
+    finished: bool
+
+
+def seed_global_rngs(seed: int, device: str) -> None:
+    """Seed Python's, numpy's and torch's global RNGs from the run seed; one torch thread on the CPU.
+
+    Trainers use their own Generators; this only makes stray uses of the global RNGs reproducible.
+    """
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    if device == "cpu":
+        torch.set_num_threads(1)
+    else:
+        torch.cuda.manual_seed_all(seed)
+
+
+def _global_rng_state() -> dict[str, Any]:
+    import torch
+
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def _restore_global_rng_state(state: Mapping[str, Any]) -> None:
+    import torch
+
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def check_device(device: str) -> None:
+    """Fail with :class:`ConfigError` when ``device`` is ``cuda`` and no GPU is visible."""
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                "device 'cuda' requested but torch.cuda.is_available() is False; use --device cpu"
+            )
+
+
+def build_trainer(config: RunConfig, context: TrainerContext) -> Trainer:
+    """Construct the trainer registered for ``config.kind`` and check that it fits the protocol."""
+    trainer = get_trainer(config.kind).factory(config, context)
+    missing = [
+        name
+        for name in ("train_epoch", "evaluate", "state_dict", "load_state_dict", "close")
+        if not callable(getattr(trainer, name, None))
+    ]
+    latest_only = getattr(trainer, "latest_only_state", None)
+    if missing or not isinstance(latest_only, frozenset):
+        trainer_close = getattr(trainer, "close", None)
+        if callable(trainer_close):
+            trainer_close()
+        problems = [f"missing method(s) {', '.join(missing)}"] if missing else []
+        if not isinstance(latest_only, frozenset):
+            problems.append("latest_only_state is not a frozenset")
+        raise TypeError(
+            f"trainer of kind {config.kind!r} does not follow the Trainer protocol: {'; '.join(problems)}"
+        )
+    return trainer
+
+
+def resume_config(
+    run_dir: Path, *, epochs: int | None = None, overrides: Sequence[str] = (), device: str | None = None
+) -> RunConfig:
+    """The stored config of ``run_dir`` with a new budget, device or ``--set`` overrides applied."""
+    data = read_config_json(run_dir)
+    if epochs is not None:
+        data["epochs"] = epochs
+    if device is not None:
+        data["device"] = device
+    kind = data.get("kind")
+    if overrides:
+        if not isinstance(kind, str):
+            raise ConfigError(f"{run_dir}/config.json has no valid 'kind'")
+        data = apply_overrides(data, overrides, kind)
+    return build_config(data)
+
+
+def run(
+    config: RunConfig,
+    out_dir: Path,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    console: Console | None = None,
+) -> RunResult:
+    """Run (or resume) the experiment ``config`` in ``out_dir`` until ``config.epochs`` epochs are done.
+
+    Args:
+        config: the resolved configuration (e.g. from :func:`hme.experiments.presets.resolve`).
+        out_dir: the run directory. A fresh run refuses an existing non-empty directory.
+        resume: continue the run in ``out_dir`` from its latest checkpoint (or extend it to
+            ``config.epochs``). ``config`` must equal the stored one except ``epochs``, unless ``force``.
+        force: resume even though the config differs (the new config replaces ``config.json``).
+        progress: show a rich progress line.
+        console: the rich console for log lines and the progress line (default: a new stderr console
+            when ``progress`` is on; without progress and console, the log goes only to ``log.txt``).
+    """
+    paths = RunPaths(Path(out_dir))
+    check_device(config.device)
+    if progress and console is None:
+        from rich.console import Console
+
+        console = Console(stderr=True)
+    if resume:
+        changes = _prepare_resume(paths, config, force)
+    else:
+        _prepare_fresh(paths, config)
+        changes = []
+    with run_logging(paths, console) as logger:
+        if changes:
+            logger.warning("resuming with a changed config (--force): %s", "; ".join(changes))
+        return _run_logged(config, paths, resume, logger, progress, console)
+
+
+def _prepare_fresh(paths: RunPaths, config: RunConfig) -> None:
+    if paths.root.exists() and (not paths.root.is_dir() or any(paths.root.iterdir())):
+        raise RunDirError(
+            f"{paths.root} already exists and is not empty; resume it with `hme train --resume {paths.root}` "
+            "or choose another --out"
+        )
+    paths.checkpoints.mkdir(parents=True, exist_ok=True)
+    write_json(paths.config, to_json_dict(config))
+
+
+def _prepare_resume(paths: RunPaths, config: RunConfig, force: bool) -> list[str]:
+    if not paths.config.is_file():
+        raise RunDirError(f"cannot resume {paths.root}: it is not a run directory (no config.json)")
+    stored = from_json_dict(read_config_json(paths.root))
+    changes = config_differences(stored, config)
+    if changes and not force:
+        raise ConfigError(
+            f"cannot resume {paths.root} with a different config (pass --force to accept):\n  "
+            + "\n  ".join(changes)
+        )
+    paths.checkpoints.mkdir(parents=True, exist_ok=True)
+    if to_json_dict(stored) != to_json_dict(config):
+        write_json(paths.config, to_json_dict(config))
+    return changes
+
+
+def _run_logged(
+    config: RunConfig,
+    paths: RunPaths,
+    resume: bool,
+    logger: logging.Logger,
+    progress: bool,
+    console: Console | None,
+) -> RunResult:
+    from torch.utils.tensorboard import SummaryWriter
+
+    seed_global_rngs(config.seed, config.device)
+    metrics = MetricsFile(paths.metrics)
+    checkpoint = _latest_for_resume(paths, metrics) if resume else None
+    start_epoch = -1 if checkpoint is None else int(checkpoint["epoch"])
+    if checkpoint is not None and start_epoch > config.epochs:
+        raise ConfigError(
+            f"{paths.root} has already done {start_epoch} epochs, more than the requested {config.epochs}"
+        )
+    dropped = metrics.truncate_after(start_epoch)
+    if dropped:
+        logger.info(
+            "dropped %d metrics row(s) written after the checkpoint of epoch %d", dropped, start_epoch
+        )
+    writer = SummaryWriter(
+        log_dir=str(paths.tensorboard), purge_step=max(start_epoch + 1, 0) if resume else None
+    )
+    try:
+        context = TrainerContext(paths, logger.getChild(config.kind), config.device, writer)
+        trainer = build_trainer(config, context)
+    except BaseException:
+        writer.close()
+        raise
+    loop = _EpochLoop(config, paths, trainer, metrics, writer, logger)
+    try:
+        if checkpoint is None:
+            logger.info(
+                "starting %s (scale %s, seed %d) in %s", config.preset, config.scale, config.seed, paths.root
+            )
+            loop.start()
+        else:
+            logger.info("resuming %s from epoch %d in %s", config.preset, start_epoch, paths.root)
+            loop.restore(checkpoint)
+        loop.run(progress, console)
+        return RunResult(paths, loop.epoch, loop.last_row, loop.epoch >= config.epochs)
+    except KeyboardInterrupt:
+        logger.warning(
+            "interrupted in epoch %d; continue with `hme train --resume %s`", loop.epoch + 1, paths.root
+        )
+        raise
+    except Exception:
+        logger.exception("run failed in epoch %d", loop.epoch + 1)
+        raise
+    finally:
+        trainer.close()
+        writer.close()
+
+
+def _latest_for_resume(paths: RunPaths, metrics: MetricsFile) -> dict[str, Any] | None:
+    """The latest checkpoint, or None for a run killed before its first checkpoint."""
+    if paths.latest.is_file():
+        return load_checkpoint(paths.latest)
+    periodic = sorted(paths.checkpoints.glob("epoch_*.pt"))
+    later_rows = [row for row in metrics.read_raw() if int(row["epoch"]) > 0]
+    if periodic or later_rows:
+        raise CheckpointError(
+            f"cannot resume {paths.root}: {paths.latest} is missing although the run has progressed "
+            f"({len(later_rows)} metrics row(s) after epoch 0); restart it in a new directory"
+        )
+    return None
+
+
+class _EpochLoop:
+    """The epoch loop of one run, with the runner's resumable state (epoch, counters, wall time)."""
+
+    def __init__(
+        self,
+        config: RunConfig,
+        paths: RunPaths,
+        trainer: Trainer,
+        metrics: MetricsFile,
+        writer: Any,
+        logger: logging.Logger,
+    ) -> None:
+        self.config, self.paths, self.trainer = config, paths, trainer
+        self.metrics, self.writer, self.logger = metrics, writer, logger
+        self.epoch = 0
+        self.counters: dict[str, float] = dict.fromkeys(REQUIRED_TRAIN_KEYS, 0)
+        self.wall_before = 0.0
+        self.session_start = time.perf_counter()
+        self.last_row: dict[str, float] = {}
+
+    def wall_s(self) -> float:
+        return self.wall_before + (time.perf_counter() - self.session_start)
+
+    def start(self) -> None:
+        """Epoch 0: evaluate the untrained agent (when configured) and checkpoint."""
+        evaluation = check_metrics(self.trainer.evaluate(), "evaluate()") if self.config.eval_at_start else {}
+        self._record(0, {}, evaluation)
+
+    def restore(self, checkpoint: Mapping[str, Any]) -> None:
+        """Continue from a checkpoint written by :meth:`_checkpoint`."""
+        self.trainer.load_state_dict(checkpoint["trainer"])
+        runner = checkpoint["runner"]
+        self.epoch = int(checkpoint["epoch"])
+        self.counters = dict(runner["counters"])
+        self.wall_before = float(runner["wall_s"])
+        self.last_row = dict(runner.get("last_row", {}))
+        self.session_start = time.perf_counter()
+        _restore_global_rng_state(runner["rng"])
+
+    def run(self, progress: bool, console: Console | None) -> None:
+        if self.epoch >= self.config.epochs:
+            self.logger.info("nothing to do: %d of %d epochs done", self.epoch, self.config.epochs)
+            return
+        if not progress:
+            self._train_until_done(None)
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        columns = (TextColumn("epoch"), MofNCompleteColumn(), BarColumn(), TextColumn("{task.description}"))
+        with Progress(*columns, TimeElapsedColumn(), console=console, transient=False) as bar:
+            task = bar.add_task(self._progress_text(), total=self.config.epochs, completed=self.epoch)
+            self._train_until_done(
+                lambda: bar.update(task, completed=self.epoch, description=self._progress_text())
+            )
+
+    def _train_until_done(self, on_epoch: Any) -> None:
+        while self.epoch < self.config.epochs:
+            epoch = self.epoch + 1
+            train = check_metrics(self.trainer.train_epoch(epoch), "train_epoch()")
+            missing = [key for key in REQUIRED_TRAIN_KEYS if key not in train]
+            if missing:
+                raise ValueError(f"train_epoch() must return the cumulative counters {', '.join(missing)}")
+            evaluation = check_metrics(self.trainer.evaluate(), "evaluate()")
+            both = sorted(set(train) & set(evaluation))
+            if both:
+                raise ValueError(
+                    f"train_epoch() and evaluate() both returned {', '.join(both)}; keys must differ"
+                )
+            self._record(epoch, train, evaluation)
+            if on_epoch is not None:
+                on_epoch()
+
+    def _record(self, epoch: int, train: dict[str, float], evaluation: dict[str, float]) -> None:
+        self.epoch = epoch
+        self.counters.update({key: train[key] for key in REQUIRED_TRAIN_KEYS if key in train})
+        row: dict[str, float] = {
+            "epoch": epoch,
+            **self.counters,
+            "wall_s": self.wall_s(),
+            **train,
+            **evaluation,
+        }
+        self.metrics.append(row)
+        for key, value in row.items():
+            if key != "epoch":
+                self.writer.add_scalar(key, value, global_step=epoch)
+        self.writer.flush()
+        self.last_row = row
+        self.logger.info("%s", _summary(row))
+        self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        runner = {
+            "counters": dict(self.counters),
+            "wall_s": self.wall_s(),
+            "rng": _global_rng_state(),
+            "last_row": dict(self.last_row),
+        }
+        state = self.trainer.state_dict()
+        config = to_json_dict(self.config)
+        save_checkpoint(
+            self.paths.latest, build_checkpoint(epoch=self.epoch, config=config, runner=runner, trainer=state)
+        )
+        every = self.config.checkpoint_every
+        if every and self.epoch > 0 and self.epoch % every == 0:
+            periodic = build_checkpoint(
+                epoch=self.epoch,
+                config=config,
+                runner=runner,
+                trainer=state,
+                drop=self.trainer.latest_only_state,
+            )
+            save_checkpoint(self.paths.periodic(self.epoch), periodic)
+        write_json(
+            self.paths.status,
+            {
+                "epoch": self.epoch,
+                "epochs": self.config.epochs,
+                "finished": self.epoch >= self.config.epochs,
+                "wall_s": runner["wall_s"],
+                "preset": self.config.preset,
+                "seed": self.config.seed,
+            },
+        )
+
+    def _progress_text(self) -> str:
+        row = self.last_row
+        parts = [f"episodes {int(row.get('episodes', 0))}"]
+        parts += [f"{label} {_short(row[key])}" for key, label in PROGRESS_KEYS if key in row]
+        return "  ".join(parts)
+
+
+def _short(value: float) -> str:
+    return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def _summary(row: Mapping[str, float]) -> str:
+    keys = ["epoch", *REQUIRED_TRAIN_KEYS] + [key for key, _ in PROGRESS_KEYS] + ["wall_s"]
+    return " ".join(f"{key}={_short(row[key])}" for key in keys if key in row)
+
+
+def evaluate_run(
+    run_dir: Path,
+    options: Mapping[str, Any] | None = None,
+    *,
+    checkpoint: str = "latest",
+    device: str | None = None,
+    console: Console | None = None,
+) -> dict[str, Any]:
+    """Load a checkpoint of ``run_dir``, call the trainer's ``evaluate(options)``, and save the result.
+
+    The result (checkpoint, epoch, options, metrics) is written to ``evals/<checkpoint>[-options].json``
+    in the run directory and returned.
+    """
+    paths = RunPaths(Path(run_dir))
+    config = from_json_dict(read_config_json(paths.root))
+    if device is not None:
+        config = build_config({**to_json_dict(config), "device": device})
+    check_device(config.device)
+    path = paths.checkpoint(checkpoint)
+    state = load_checkpoint(path)
+    with run_logging(paths, console) as logger:
+        seed_global_rngs(config.seed, config.device)
+        trainer = build_trainer(
+            config, TrainerContext(paths, logger.getChild(config.kind), config.device, None)
+        )
+        try:
+            trainer.load_state_dict(state["trainer"])
+            metrics = check_metrics(trainer.evaluate(dict(options) if options else None), "evaluate()")
+        finally:
+            trainer.close()
+        result = {
+            "checkpoint": path.stem,
+            "epoch": int(state["epoch"]),
+            "options": dict(options or {}),
+            "metrics": metrics,
+        }
+        suffix = "".join(f"-{key}={value}" for key, value in sorted((options or {}).items()))
+        name = re.sub(r"[^A-Za-z0-9_.=-]+", "_", f"{path.stem}{suffix}")
+        write_json(paths.root / "evals" / f"{name}.json", result)
+        logger.info("evaluated %s (epoch %d) with options %s", path.stem, result["epoch"], result["options"])
+        return result

@@ -1,0 +1,223 @@
+"""The contract between the experiment runner and a trainer, and the registry of trainer kinds.
+
+A *trainer* owns everything of one learning system (environments, learner, goal memory, graphs,
+social partner, replay, its RNGs). The runner (:mod:`hme.train.runner`) owns the rest: the run
+directory, seeding of the global RNGs, the epoch loop, metrics rows, checkpoints, resume, progress.
+
+A trainer module registers itself when imported::
+
+    class MazeTrainerConfig(BaseModel):           # the ``trainer`` section of the run config
+        model_config = ConfigDict(extra="forbid")
+        query_probability: float = 0.0
+        ...
+
+    class MazeTrainer:                             # satisfies the Trainer protocol
+        latest_only_state = frozenset({"replay"})
+        def __init__(self, config: RunConfig, context: TrainerContext) -> None: ...
+        ...
+
+    register_trainer("maze", MazeTrainerConfig, MazeTrainer)
+
+The registry imports built-in trainer modules lazily, by kind (:data:`TRAINER_MODULES`), so that
+``hme presets`` or ``hme --help`` never import torch or MuJoCo.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+from pydantic import BaseModel
+
+from hme.experiments.plugins import import_if_present, load_plugins
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
+
+    from hme.experiments.config import RunConfig
+    from hme.train.run_dir import RunPaths
+
+#: Built-in trainer kinds and the module that registers each (imported on first use).
+TRAINER_MODULES: dict[str, str] = {
+    "maze": "hme.train.maze_trainer",
+    "fetch": "hme.train.fetch_trainer",
+}
+
+#: Counters every ``train_epoch`` must return: cumulative totals since the start of the run.
+REQUIRED_TRAIN_KEYS: tuple[str, ...] = ("episodes", "env_steps", "updates")
+
+#: Columns the runner writes itself; a trainer must not return them.
+RUNNER_KEYS: tuple[str, ...] = ("epoch", "wall_s")
+
+#: Prefix of timing columns (seconds spent in a phase during the epoch); excluded from determinism.
+PROFILE_PREFIX = "profile/"
+
+
+@dataclass(frozen=True)
+class TrainerContext:
+    """What the runner hands a trainer at construction.
+
+    Attributes:
+        paths: the run directory's paths (``None`` when the trainer is built outside a run, e.g. by
+            a test); a trainer may write extra files under ``paths.root`` (atomically).
+        logger: where to log (goes to the run's ``log.txt`` and the console).
+        device: ``"cpu"`` or ``"cuda"`` (already validated; ``"cuda"`` only when available).
+        tensorboard: the run's SummaryWriter for extra scalars (per-update losses, ...), or ``None``;
+            the runner itself logs every metrics column at ``global_step = epoch``.
+    """
+
+    paths: RunPaths | None
+    logger: logging.Logger
+    device: str
+    tensorboard: SummaryWriter | None = None
+
+
+@runtime_checkable
+class Trainer(Protocol):
+    """One learning system driven epoch by epoch by the runner.
+
+    Construction: ``factory(config, context)`` where ``config`` is the resolved :class:`RunConfig`
+    (``config.trainer`` is an instance of the config model registered for the kind; ``config.seed``
+    is the run seed, from which every RNG of the trainer must be derived) and ``context`` a
+    :class:`TrainerContext`. Construction must be deterministic given the config.
+
+    Metric values are plain floats or ints (NaN allowed, e.g. an empty class); keys are column names
+    such as ``global_sr``, ``sr/<class>``, ``known_goals``, ``profile/<phase>``. The keys of
+    :meth:`train_epoch` and :meth:`evaluate` must be disjoint and must not include ``epoch`` or
+    ``wall_s`` (the runner's). Keys the progress line shows when present: ``global_sr``,
+    ``known_goals``, ``coverage``, ``social_fraction``.
+    """
+
+    #: Top-level keys of :meth:`state_dict` stored only in ``checkpoints/latest.pt``, not in the
+    #: periodic ``epoch_<k>.pt`` (e.g. ``{"replay"}``: large and only needed to resume).
+    latest_only_state: frozenset[str]
+
+    def train_epoch(self, epoch: int) -> dict[str, float]:
+        """Collect and update for one epoch (``epoch`` = 1, 2, ...: the epoch being trained).
+
+        Returns the epoch's training metrics. It must contain :data:`REQUIRED_TRAIN_KEYS` as
+        cumulative totals since the run started (``episodes``, ``env_steps``, ``updates``), and may
+        add anything else: cumulative fractions such as ``social_fraction``, counts such as
+        ``known_goals``, and ``profile/<phase>`` seconds spent in a phase during this epoch.
+        """
+        ...
+
+    def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
+        """Evaluate the current agent and return the metrics of one evaluation.
+
+        ``options`` is ``None`` during training (the trainer's configured evaluation); ``hme eval``
+        passes the user's extra options (e.g. ``{"goals": "oracle"}``), which a trainer validates
+        and rejects with a ValueError naming the option and the accepted values.
+        Evaluation may draw from the trainer's RNGs (it is part of the deterministic sequence).
+        """
+        ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: weights, optimisers, normalisers, replay, goal memory,
+        graphs, partner state, counters and RNG states (``Generator.bit_generator.state``,
+        ``torch.Generator.get_state()``). Values may be tensors, numpy arrays and plain Python data."""
+        ...
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output. ``state`` lacks the :attr:`latest_only_state` keys when it
+        comes from a periodic checkpoint (evaluation of an old epoch): keep the freshly built parts."""
+        ...
+
+    def close(self) -> None:
+        """Release environments, worker processes and files."""
+        ...
+
+
+TrainerFactory = Callable[["RunConfig", TrainerContext], Trainer]
+
+
+@dataclass(frozen=True)
+class TrainerSpec:
+    """A registered trainer kind: its config model (the run config's ``trainer`` section) and factory."""
+
+    kind: str
+    config_model: type[BaseModel]
+    factory: TrainerFactory
+
+
+_TRAINERS: dict[str, TrainerSpec] = {}
+
+
+def register_trainer(kind: str, config_model: type[BaseModel], factory: TrainerFactory) -> None:
+    """Register a trainer kind. Re-registering a kind with the same objects is a no-op (module reload)."""
+    if not isinstance(kind, str) or not kind:
+        raise ValueError(f"trainer kind must be a non-empty string, got {kind!r}")
+    if not (isinstance(config_model, type) and issubclass(config_model, BaseModel)):
+        raise TypeError(
+            f"config_model of trainer {kind!r} must be a pydantic BaseModel subclass, got {config_model!r}"
+        )
+    if config_model.model_config.get("extra") != "forbid":
+        raise ValueError(
+            f"config_model {config_model.__name__} of trainer {kind!r} must set model_config extra='forbid' "
+            "so that unknown keys fail"
+        )
+    if not callable(factory):
+        raise TypeError(f"factory of trainer {kind!r} must be callable, got {factory!r}")
+    previous = _TRAINERS.get(kind)
+    if previous is not None and (
+        previous.config_model.__qualname__ != config_model.__qualname__
+        or previous.config_model.__module__ != config_model.__module__
+    ):
+        raise ValueError(
+            f"trainer kind {kind!r} is already registered by {previous.config_model.__module__}."
+            f"{previous.config_model.__qualname__}"
+        )
+    _TRAINERS[kind] = TrainerSpec(kind, config_model, factory)
+
+
+def known_trainer_kinds() -> list[str]:
+    """Registered kinds plus built-in kinds that have not been imported yet, sorted."""
+    return sorted(set(_TRAINERS) | set(TRAINER_MODULES))
+
+
+def get_trainer(kind: str) -> TrainerSpec:
+    """The spec of ``kind``, importing its module on first use; unknown kinds raise ValueError."""
+    if kind not in _TRAINERS:
+        load_plugins()
+    if kind not in _TRAINERS and kind in TRAINER_MODULES:
+        module, reason = import_if_present(TRAINER_MODULES[kind])
+        if module is None:
+            raise ValueError(f"trainer kind {kind!r} is not available: {reason}")
+        if kind not in _TRAINERS:
+            raise ValueError(
+                f"module {TRAINER_MODULES[kind]!r} was imported but did not register trainer {kind!r}"
+            )
+    if kind not in _TRAINERS:
+        known = known_trainer_kinds()
+        close = difflib.get_close_matches(kind, known, n=3)
+        hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+        raise ValueError(f"unknown trainer kind {kind!r}{hint}; known kinds: {', '.join(known)}")
+    return _TRAINERS[kind]
+
+
+def check_metrics(metrics: Mapping[str, Any], source: str) -> dict[str, float]:
+    """Validate a trainer's metrics dict: string keys, real-number values; returns a plain ``dict``."""
+    if not isinstance(metrics, Mapping):
+        raise TypeError(f"{source} must return a dict of metrics, got {type(metrics).__name__}")
+    clean: dict[str, float] = {}
+    for key, value in metrics.items():
+        if not isinstance(key, str) or not key:
+            raise TypeError(f"{source} returned a metric with a non-string or empty key: {key!r}")
+        if key in RUNNER_KEYS:
+            raise ValueError(f"{source} returned {key!r}, which the runner writes itself")
+        if isinstance(value, bool) or not _is_real(value):
+            raise TypeError(f"{source} returned metric {key!r} = {value!r}; expected an int or float")
+        clean[key] = value.item() if hasattr(value, "item") else value
+    return clean
+
+
+def _is_real(value: Any) -> bool:
+    if isinstance(value, int | float):
+        return True
+    item = getattr(value, "item", None)
+    if item is None or getattr(value, "ndim", 1) != 0:
+        return False
+    return isinstance(item(), int | float) and not isinstance(item(), bool)
