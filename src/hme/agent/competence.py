@@ -201,7 +201,7 @@ def train_step(
     device = estimator.edge_identity.device
 
     def tensor(x: np.ndarray | torch.Tensor) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(x, dtype=np.float32) if isinstance(x, np.ndarray) else x).to(
+        return torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(
             device, torch.float32
         )
 

@@ -150,11 +150,13 @@ class QueryProbability:
         else:
             chosen = np.sort(rng.choice(n_known, size=subset, replace=False)).astype(np.int64)
         previous = self.snapshot_indices
-        values = np.asarray(competence(known_goals[np.concatenate([previous, chosen])]), dtype=np.float64)
-        if values.shape != (previous.size + chosen.size,):
-            raise ValueError(
-                f"competence returned shape {values.shape}, expected ({previous.size + chosen.size},)"
-            )
+        # one batched query over the union of the old and new sets (with G_LP = all known goals the old
+        # set is a prefix of the new one, so no goal is evaluated twice)
+        union, inverse = np.unique(np.concatenate([previous, chosen]), return_inverse=True)
+        union_values = np.asarray(competence(known_goals[union]), dtype=np.float64)
+        if union_values.shape != (union.size,):
+            raise ValueError(f"competence returned shape {union_values.shape}, expected ({union.size},)")
+        values = union_values[inverse]
         if previous.size:
             self.lp_indices = previous.copy()
             self.lp_values = values[: previous.size] - self.snapshot_values

@@ -1,0 +1,334 @@
+"""Fetch figures and table for ``hme report`` (paper §4.2-4.3), registered for kind ``fetch``.
+
+* Table 2: share of social episodes (``100 * social_fraction``) and global SR (``global_sr``) at the last
+  epoch common to a preset's runs, mean ± std over seeds, Welch t-test against the reference preset
+  (alpha 0.05, scipy); also written as ``table2.json``.
+* Figure 2a: global SR against episodes; Figure 2b: stepping stones (``stepping_stones``).
+* Figure 3: configurations discovered of the hardest classes (``discovered/S3``, ``discovered/S2&S3``,
+  ``discovered/S4``, ``discovered/S5``) against episodes; Figure 5: their final counts as bars, from
+  ``ended/<class>`` (episodes ending in the class, what the paper counts) when logged, else
+  ``discovered/<class>``.
+* Figure 4: per-class SR (``sr/<class>``) against episodes, one panel per preset.
+
+The trainer adds columns progressively, so every column may be missing: a run without
+``social_fraction`` (an individual run, or one written before the column existed) counts as 0 social
+episodes and the page says which runs; a figure whose columns no run has is skipped with a note.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hme.experiments.report import (
+    ALPHA,
+    Curve,
+    FinalStats,
+    ReportContext,
+    ReportSection,
+    RunRecord,
+    compare_final,
+    curve,
+    final_values,
+    format_mean_std,
+    plot_curves,
+    register_report_section,
+)
+from hme.goals.evaluation import CLASS_NAMES
+from hme.train.run_dir import write_json
+
+HARD_CLASSES: tuple[str, ...] = ("S3", "S2&S3", "S4", "S5")
+"""The classes of the paper's Figures 3 and 5 (hardly discovered by random actions)."""
+
+TABLE2_ROWS: tuple[tuple[str, str, float], ...] = (
+    ("% social episodes", "social_fraction", 100.0),
+    ("global SR", "global_sr", 1.0),
+)
+"""(row label, metrics column, scale) of Table 2."""
+
+
+def has_column(groups: Mapping[str, Sequence[RunRecord]], name: str) -> bool:
+    """Whether any run of any group logged the column ``name``."""
+    return any(name in record.columns for records in groups.values() for record in records)
+
+
+def with_social_default(
+    groups: Mapping[str, Sequence[RunRecord]],
+) -> tuple[dict[str, list[RunRecord]], list[str]]:
+    """The groups with ``social_fraction`` = 0 added to runs that lack the column, and those runs' paths."""
+    filled: dict[str, list[RunRecord]] = {}
+    missing: list[str] = []
+    for name, records in groups.items():
+        filled[name] = []
+        for record in records:
+            if "social_fraction" not in record.columns:
+                columns = dict(record.columns)
+                columns["social_fraction"] = np.zeros(len(record.columns["epoch"]))
+                record = replace(record, columns=columns)
+                missing.append(f"{name} seed {record.seed}")
+            filled[name].append(record)
+    return filled, missing
+
+
+def table2(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None
+) -> dict[str, dict[str, FinalStats]]:
+    """``{column: {preset: FinalStats}}`` of Table 2, in the metrics' own units (fractions)."""
+    return compare_final(groups, [column for _, column, _ in TABLE2_ROWS], reference)
+
+
+def table2_markdown(
+    table: Mapping[str, Mapping[str, FinalStats]],
+    groups: Mapping[str, Sequence[RunRecord]],
+    reference: str | None,
+) -> str:
+    """The paper's layout: one column per preset, rows = seeds, epoch, % social episodes, global SR."""
+    names = list(groups)
+    header = ["", *[name + (" (reference)" if name == reference else "") for name in names]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines.append("| seeds | " + " | ".join(str(len(groups[name])) for name in names) + " |")
+    epochs = [str(table["global_sr"][name].epoch) for name in names]
+    lines.append("| epoch | " + " | ".join(epochs) + " |")
+    for label, column, scale in TABLE2_ROWS:
+        cells = []
+        for name in names:
+            stats = table[column][name]
+            scaled = replace(stats, mean=stats.mean * scale, std=stats.std * scale)
+            cell = format_mean_std(scaled)
+            if not math.isnan(stats.p):
+                cell += f" (p={stats.p:.3g}{'*' if stats.significant else ''})"
+            cells.append(cell)
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table2_json(table: Mapping[str, Mapping[str, FinalStats]], reference: str | None) -> dict[str, Any]:
+    """Table 2 as plain data (fractions, not percentages); NaN written as null."""
+
+    def number(value: float) -> float | None:
+        return None if math.isnan(value) else float(value)
+
+    return {
+        "reference": reference,
+        "alpha": ALPHA,
+        "rows": {
+            column: {
+                name: {
+                    "epoch": s.epoch,
+                    "values": s.values.tolist(),
+                    "mean": number(s.mean),
+                    "std": number(s.std),
+                    "t": number(s.t),
+                    "p": number(s.p),
+                    "significant": s.significant,
+                }
+                for name, s in by_group.items()
+            }
+            for column, by_group in table.items()
+        },
+    }
+
+
+# ---------------------------------------------------------------------------------------------- figures
+def _has_values(c: Curve) -> bool:
+    return len(c.epochs) > 0 and bool(np.isfinite(c.mean).any())
+
+
+def plot_panels(
+    panels: Sequence[tuple[str, Sequence[tuple[str, Curve]]]],
+    path: Path,
+    *,
+    ylabel: str,
+    title: str,
+    x: str,
+    ylim: tuple[float, float] | None = None,
+) -> Path:
+    """A row-major grid of panels (at most 3 per row), each with labelled mean ± std curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = min(3, len(panels))
+    rows = math.ceil(len(panels) / columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.4 * columns, 3.4 * rows), dpi=100, squeeze=False)
+    for ax, (panel_title, curves) in zip(axes.flat, panels, strict=False):
+        for label, c in curves:
+            (line,) = ax.plot(c.x, c.mean, label=f"{label} (n={c.n})")
+            ax.fill_between(c.x, c.mean - c.std, c.mean + c.std, color=line.get_color(), alpha=0.2)
+        ax.set_title(panel_title, fontsize=10)
+        ax.set_xlabel(x)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if ylim is not None:
+            ax.set_ylim(*ylim)
+        if curves:
+            ax.legend(fontsize="x-small")
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    figure.suptitle(title)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    plt.close(figure)
+    return path
+
+
+def plot_final_bars(
+    groups: Mapping[str, Sequence[RunRecord]], columns: Sequence[str], path: Path, *, title: str
+) -> Path:
+    """Grouped bars: the final value of each column (mean ± std over seeds) for every preset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, ax = plt.subplots(figsize=(1.6 + 1.3 * len(columns) * max(1, len(groups)) / 2, 3.8), dpi=100)
+    width = 0.8 / max(1, len(groups))
+    positions = np.arange(len(columns))
+    for k, (name, records) in enumerate(groups.items()):
+        finals = [final_values(records, column)[1] for column in columns]
+        means = [float(v.mean()) if len(v) else math.nan for v in finals]  # no bar without data
+        stds = [float(v.std(ddof=1)) if len(v) > 1 else 0.0 for v in finals]
+        ax.bar(positions + k * width, means, width, yerr=stds, capsize=3, label=f"{name} (n={len(records)})")
+    ax.set_xticks(positions + width * (len(groups) - 1) / 2)
+    ax.set_xticklabels([column.split("/", 1)[-1] for column in columns])
+    ax.set_ylabel("count at the last common epoch")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize="x-small")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    plt.close(figure)
+    return path
+
+
+def _class_curves(
+    groups: Mapping[str, Sequence[RunRecord]], prefix: str, classes: Sequence[str], x: str
+) -> list[tuple[str, list[tuple[str, Curve]]]]:
+    """One panel per class with data: the curve of ``prefix/<class>`` for every preset."""
+    panels = []
+    for name in classes:
+        curves = [(group, curve(records, f"{prefix}/{name}", x)) for group, records in groups.items()]
+        curves = [(group, c) for group, c in curves if _has_values(c)]
+        if curves:
+            panels.append((name, curves))
+    return panels
+
+
+# ---------------------------------------------------------------------------------------------- sections
+def fetch_sections(context: ReportContext) -> list[ReportSection]:
+    """Table 2 and Figures 2a, 2b, 3, 4, 5, written into the report directory."""
+    groups, reference, x, out = context.groups, context.reference, context.x, context.out_dir
+    if not groups:
+        return []
+    sections = []
+
+    filled, missing_social = with_social_default(groups)
+    table = table2(filled, reference)
+    write_json(out / "table2.json", table2_json(table, reference))
+    notes = [
+        f"Mean ± std (sample std) over seeds at the last epoch common to a preset's runs; p: Welch t-test "
+        f"against `{reference}` (scipy, unequal variances), * when p < {ALPHA}. The share of social "
+        "episodes is `100 * social_fraction` (social episodes / all episodes since the start)."
+    ]
+    if missing_social:
+        notes.append(
+            "No `social_fraction` column (counted as 0 % social episodes): " + ", ".join(missing_social) + "."
+        )
+    if not has_column(groups, "global_sr"):
+        notes.append("No run has a `global_sr` column yet.")
+    sections.append(
+        ReportSection(
+            "Fetch: Table 2", table2_markdown(table, filled, reference) + "\n" + "\n\n".join(notes) + "\n"
+        )
+    )
+
+    figures_2 = []
+    skipped = []
+    for column, name, title in (
+        ("global_sr", "fig2a_global_sr.png", "Figure 2a: global success rate"),
+        ("stepping_stones", "fig2b_stepping_stones.png", "Figure 2b: stepping stones"),
+    ):
+        if has_column(groups, column):
+            figures_2.append(plot_curves(groups, column, out / name, x=x, title=title))
+        else:
+            skipped.append(f"`{column}` ({title.split(':')[0]})")
+    text = f"Not drawn, no run has the column: {', '.join(skipped)}.\n" if skipped else ""
+    sections.append(ReportSection("Fetch: Figure 2 (global SR, stepping stones)", text, figures_2))
+
+    discovered = _class_curves(groups, "discovered", HARD_CLASSES, x)
+    present = [panel for panel, _ in discovered]
+    absent = [name for name in HARD_CLASSES if name not in present]
+    figures_35 = []
+    text = "Distinct configurations discovered per class (Figure 3) and final counts (Figure 5).\n"
+    if discovered:
+        figures_35.append(
+            plot_panels(
+                discovered,
+                out / "fig3_discoveries.png",
+                ylabel="configurations discovered",
+                x=x,
+                title="Figure 3: discoveries of the hardest classes",
+            )
+        )
+        counted = "ended" if any(has_column(groups, f"ended/{name}") for name in present) else "discovered"
+        figures_35.append(
+            plot_final_bars(
+                groups,
+                [f"{counted}/{name}" for name in present],
+                out / "fig5_final_counts.png",
+                title=f"Figure 5: final `{counted}/<class>` counts",
+            )
+        )
+        text += f"Figure 5 counts `{counted}/<class>`" + (
+            " (episodes that ended in the class, as the paper counts).\n"
+            if counted == "ended"
+            else " (no run logs `ended/<class>` yet).\n"
+        )
+    if absent:
+        text += (
+            f"No data for {', '.join(absent)} (the class needs more blocks, or the column is not logged).\n"
+        )
+    sections.append(ReportSection("Fetch: Figures 3 and 5 (discoveries)", text, figures_35))
+
+    per_preset = []
+    for group, records in groups.items():
+        curves = [(name, curve(records, f"sr/{name}", x)) for name in CLASS_NAMES]
+        per_preset.append((group, [(name, c) for name, c in curves if _has_values(c)]))
+    if any(curves for _, curves in per_preset):
+        figure4 = plot_panels(
+            per_preset,
+            out / "fig4_sr_per_class.png",
+            ylabel="success rate",
+            x=x,
+            title="Figure 4: success rate per evaluation class",
+            ylim=(-0.03, 1.03),
+        )
+        sections.append(ReportSection("Fetch: Figure 4 (SR per class)", "", [figure4]))
+    else:
+        sections.append(
+            ReportSection("Fetch: Figure 4 (SR per class)", "Not drawn: no run has `sr/<class>` columns.\n")
+        )
+    return sections
+
+
+register_report_section("fetch", fetch_sections)
+
+__all__ = [
+    "HARD_CLASSES",
+    "TABLE2_ROWS",
+    "fetch_sections",
+    "plot_final_bars",
+    "plot_panels",
+    "table2",
+    "table2_json",
+    "table2_markdown",
+    "with_social_default",
+]
