@@ -1,0 +1,329 @@
+"""Soft actor-critic with twin critics, Polyak targets and optional entropy tuning (paper A.6, notes §5.1).
+
+Normalisation lives here, in one place: the agent owns the observation normaliser (and, for vector goals,
+a goal normaliser applied to achieved and desired goals alike). :meth:`SACAgent.act` and
+:meth:`SACAgent.update` take raw arrays; the trainer only feeds new data to
+``agent.obs_normalizer.update(...)`` (and ``agent.goal_normalizer``). Configuration goals (±1) are not
+normalised, as in the authors' code.
+
+One update, top to bottom: the critic target under no_grad (``r + gamma (min Q'(s', a') - alpha log pi)``,
+no terminal mask: rollouts have a fixed horizon), the twin-critic MSE step, the actor step (critic frozen),
+the alpha step when auto-tuned, the auxiliary modules' steps, and the Polyak update of the target critics
+every ``target_update_interval`` updates (``target <- polyak * target + (1 - polyak) * online``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from hme.rl.config import SACConfig
+from hme.rl.her import TransitionBatch
+from hme.rl.networks import ActorCritic
+from hme.rl.normalizer import RunningNormalizer
+
+LOG_PROB_EPS = 1e-6
+"""Added inside log(1 - tanh(u)^2), as the authors do."""
+
+
+class TensorBatch(NamedTuple):
+    """A :class:`TransitionBatch` on the agent's device; obs normalised, goals normalised iff the agent has
+    a goal normaliser (applied to every goal-like field)."""
+
+    obs: torch.Tensor
+    achieved: torch.Tensor
+    goal: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    next_obs: torch.Tensor
+    next_achieved: torch.Tensor
+    original_goal: torch.Tensor
+    final_achieved: torch.Tensor
+
+
+@dataclass
+class AuxiliaryLoss:
+    """An extra network trained in every SAC update on the same batch (e.g. the competence estimator).
+
+    ``loss(module, batch)`` returns a scalar tensor; the agent owns an Adam optimiser for ``module`` and
+    checkpoints both. The metric ``aux/<name>`` reports the loss.
+    """
+
+    name: str
+    module: nn.Module
+    loss: Callable[[nn.Module, TensorBatch], torch.Tensor]
+    lr: float = 1e-3
+
+
+def tanh_gaussian_sample(
+    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reparameterised ``a = tanh(mean + std * eps)`` and its log-probability (B,)."""
+    std = log_std.exp()
+    noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    pre_tanh = mean + std * noise
+    action = torch.tanh(pre_tanh)
+    log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+    log_prob = log_prob - torch.log(1 - action.pow(2) + LOG_PROB_EPS).sum(-1)
+    return action, log_prob
+
+
+class SACAgent:
+    """SAC learner for goal-conditioned policies.
+
+    Args:
+        networks: actor and twin critic from :func:`hme.rl.networks.build_actor_critic` (moved to the
+            device; the target critic is a copy).
+        config: SAC hyper-parameters.
+        obs_normalizer: normaliser of observations (the agent uses it; the trainer updates its statistics).
+        goal_normalizer: normaliser of vector goals, or None for configurations.
+        auxiliaries: extra networks trained in every update.
+        seed: seeds the action noise (a torch Generator on the device).
+    """
+
+    def __init__(
+        self,
+        networks: ActorCritic,
+        config: SACConfig,
+        obs_normalizer: RunningNormalizer,
+        goal_normalizer: RunningNormalizer | None = None,
+        auxiliaries: Sequence[AuxiliaryLoss] = (),
+        seed: int = 0,
+    ) -> None:
+        self.config = config
+        self.device = torch.device(config.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(
+                f"device {config.device!r} requested but CUDA is not available; use device='cpu'"
+            )
+        self.actor = networks.actor.to(self.device)
+        self.critic = networks.critic.to(self.device)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.obs_normalizer = obs_normalizer
+        self.goal_normalizer = goal_normalizer
+        self.action_dim = self.actor.action_dim
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor)
+        self.critic_optimizer = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic)
+        self.target_entropy = (
+            -float(self.action_dim) if config.target_entropy is None else float(config.target_entropy)
+        )
+        self.log_alpha = torch.tensor(
+            math.log(max(config.alpha, 1e-12)), device=self.device, requires_grad=config.auto_alpha
+        )
+        self.alpha_optimizer = (
+            torch.optim.Adam([self.log_alpha], lr=config.lr_alpha) if config.auto_alpha else None
+        )
+        names = [aux.name for aux in auxiliaries]
+        if len(set(names)) != len(names):
+            raise ValueError(f"auxiliary names must be unique, got {names}")
+        self.auxiliaries = list(auxiliaries)
+        for aux in self.auxiliaries:
+            aux.module.to(self.device)
+        self.aux_optimizers = [
+            torch.optim.Adam(aux.module.parameters(), lr=aux.lr) for aux in self.auxiliaries
+        ]
+        self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
+        self._critic_params = list(self.critic.parameters())
+        self._target_params = list(self.critic_target.parameters())
+        self.updates = 0
+
+    @property
+    def alpha(self) -> float:
+        """Current entropy coefficient (0 when configured so)."""
+        return (
+            0.0
+            if self.config.alpha == 0 and not self.config.auto_alpha
+            else float(self.log_alpha.detach().exp())
+        )
+
+    # ------------------------------------------------------------------------------------- inputs
+    def _tensor(self, x: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(x, dtype=np.float32), device=self.device)
+
+    def _obs(self, obs: np.ndarray) -> torch.Tensor:
+        return self._tensor(self.obs_normalizer.normalize(obs))
+
+    def _goal(self, goal: np.ndarray) -> torch.Tensor:
+        if self.goal_normalizer is None:
+            return self._tensor(goal)
+        return self._tensor(self.goal_normalizer.normalize(goal))
+
+    def to_tensors(self, batch: TransitionBatch) -> TensorBatch:
+        """Normalise a numpy batch and move it to the device."""
+        return TensorBatch(
+            obs=self._obs(batch.obs),
+            achieved=self._goal(batch.achieved),
+            goal=self._goal(batch.goal),
+            action=self._tensor(batch.action),
+            reward=self._tensor(batch.reward),
+            next_obs=self._obs(batch.next_obs),
+            next_achieved=self._goal(batch.next_achieved),
+            original_goal=self._goal(batch.original_goal),
+            final_achieved=self._goal(batch.final_achieved),
+        )
+
+    # ---------------------------------------------------------------------------------------- act
+    @torch.no_grad()
+    def act(
+        self,
+        obs: np.ndarray,
+        achieved: np.ndarray,
+        goal: np.ndarray,
+        deterministic: bool | np.ndarray = False,
+    ) -> np.ndarray:
+        """float32 (B, action_dim) actions in [-1, 1] for raw (B, ·) inputs.
+
+        ``deterministic`` is one flag for the batch or a (B,) boolean mask (e.g. chains heading to a
+        frontier goal act deterministically beside chains exploring): ``tanh(mean)`` where true, a sample
+        elsewhere. The noise is drawn for every row either way, so the generator advances the same.
+        """
+        obs = np.asarray(obs)
+        if obs.ndim != 2:
+            raise ValueError(
+                f"act expects batched inputs of shape (B, obs_dim), got obs of shape {obs.shape}"
+            )
+        mask = np.asarray(deterministic, dtype=bool)
+        if mask.ndim == 1 and mask.shape != (obs.shape[0],):
+            raise ValueError(f"deterministic mask must have shape ({obs.shape[0]},), got {mask.shape}")
+        if mask.ndim > 1:
+            raise ValueError(f"deterministic must be a bool or a (B,) mask, got shape {mask.shape}")
+        mean, log_std = self.actor(self._obs(obs), self._goal(achieved), self._goal(goal))
+        if mask.ndim == 0 and mask:
+            return torch.tanh(mean).cpu().numpy()
+        sampled, _ = tanh_gaussian_sample(mean, log_std, self.generator)
+        if mask.ndim == 1:
+            rows = torch.as_tensor(mask, device=self.device)[:, None]
+            sampled = torch.where(rows, torch.tanh(mean), sampled)
+        return sampled.cpu().numpy()
+
+    # ------------------------------------------------------------------------------------- update
+    def update(self, batch: TransitionBatch) -> dict[str, float]:
+        """One SAC update on ``batch``; returns losses and statistics as floats."""
+        b = self.to_tensors(batch)
+        alpha = self.log_alpha.detach().exp() if (self.config.auto_alpha or self.config.alpha > 0) else 0.0
+
+        with torch.no_grad():
+            next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
+            next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, self.generator)
+            q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
+            target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) - alpha * next_log_prob)
+
+        q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
+        critic_loss = (q1 - target).pow(2).mean() + (q2 - target).pow(2).mean()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_optimizer.step()
+
+        for p in self._critic_params:
+            p.requires_grad_(False)
+        mean, log_std = self.actor(b.obs, b.achieved, b.goal)
+        new_action, log_prob = tanh_gaussian_sample(mean, log_std, self.generator)
+        q1_pi, q2_pi = self.critic(b.obs, b.achieved, b.goal, new_action)
+        actor_loss = (alpha * log_prob - torch.min(q1_pi, q2_pi)).mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        for p in self._critic_params:
+            p.requires_grad_(True)
+
+        metrics = {
+            "loss/critic": float(critic_loss.detach()),
+            "loss/actor": float(actor_loss.detach()),
+            "q/mean": float(q1.detach().mean()),
+            "target/mean": float(target.mean()),
+            "entropy": float(-log_prob.detach().mean()),
+        }
+        if self.alpha_optimizer is not None:
+            alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
+            metrics["loss/alpha"] = float(alpha_loss.detach())
+        metrics["alpha"] = self.alpha
+
+        for aux, optimizer in zip(self.auxiliaries, self.aux_optimizers, strict=True):
+            loss = aux.loss(aux.module, b)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            metrics[f"aux/{aux.name}"] = float(loss.detach())
+
+        self.updates += 1
+        if self.updates % self.config.target_update_interval == 0:
+            self.update_target()
+        return metrics
+
+    @torch.no_grad()
+    def update_target(self) -> None:
+        """Polyak step of the target critics: target <- polyak * target + (1 - polyak) * online."""
+        torch._foreach_mul_(self._target_params, self.config.polyak)
+        torch._foreach_add_(self._target_params, self._critic_params, alpha=1.0 - self.config.polyak)
+
+    # --------------------------------------------------------------------------------- checkpoint
+    def state_dict(self) -> dict[str, Any]:
+        """A snapshot (deep copy) of everything to continue training bit for bit: networks, optimisers,
+        alpha, auxiliaries, normalisers, RNG state and the update count."""
+        return copy.deepcopy(
+            {
+                "actor": self.actor.state_dict(),
+                "critic": self.critic.state_dict(),
+                "critic_target": self.critic_target.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict(),
+                "critic_optimizer": self.critic_optimizer.state_dict(),
+                "log_alpha": self.log_alpha.detach().clone(),
+                "alpha_optimizer": None
+                if self.alpha_optimizer is None
+                else self.alpha_optimizer.state_dict(),
+                "auxiliaries": {
+                    aux.name: {"module": aux.module.state_dict(), "optimizer": opt.state_dict()}
+                    for aux, opt in zip(self.auxiliaries, self.aux_optimizers, strict=True)
+                },
+                "obs_normalizer": self.obs_normalizer.state_dict(),
+                "goal_normalizer": None
+                if self.goal_normalizer is None
+                else self.goal_normalizer.state_dict(),
+                "generator": self.generator.get_state(),
+                "updates": self.updates,
+            }
+        )
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` of an agent built with the same networks and options.
+
+        Structural mismatches (auto_alpha, auxiliaries, goal normaliser) are refused before anything loads.
+        """
+        if (state["alpha_optimizer"] is None) != (self.alpha_optimizer is None):
+            raise ValueError("checkpoint and agent disagree on auto_alpha")
+        saved = state["auxiliaries"]
+        if sorted(saved) != sorted(aux.name for aux in self.auxiliaries):
+            raise ValueError(
+                f"checkpoint has auxiliaries {sorted(saved)}, "
+                f"agent has {sorted(a.name for a in self.auxiliaries)}"
+            )
+        if (state["goal_normalizer"] is None) != (self.goal_normalizer is None):
+            raise ValueError("checkpoint and agent disagree on having a goal normaliser")
+        state = copy.deepcopy(state)  # the agent never shares tensors with the caller's dict
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        for aux, opt in zip(self.auxiliaries, self.aux_optimizers, strict=True):
+            aux.module.load_state_dict(saved[aux.name]["module"])
+            opt.load_state_dict(state["auxiliaries"][aux.name]["optimizer"])
+        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
+        if self.goal_normalizer is not None:
+            self.goal_normalizer.load_state_dict(state["goal_normalizer"])
+        self.generator.set_state(state["generator"])
+        self.updates = int(state["updates"])
