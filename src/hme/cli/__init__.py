@@ -11,6 +11,10 @@ import importlib
 from hme.cli.app import app
 
 COMMAND_MODULES: tuple[str, ...] = (
+    "hme.cli.train_commands",
+    "hme.cli.goal_commands",
+    "hme.cli.env_commands",
+    "hme.cli.demo_command",
 )
 
 

@@ -172,7 +172,7 @@ def apply_overrides(data: Mapping[str, Any], overrides: Sequence[str], kind: str
             raise ConfigError(f"--set cannot change {path[0]!r}; use --preset / --scale to choose it")
         annotation = _leaf_annotation(path, kind)
         value = _typed_value(item, path, raw, annotation)
-        _set_path(result, path, value)
+        _set_path(result, path, value, kind)
     return result
 
 
@@ -217,16 +217,29 @@ def _typed_value(item: str, path: tuple[str, ...], raw: str, annotation: Any) ->
         raise ConfigError(f"--set {item!r}: bad value for {'.'.join(path)}: {message}") from None
 
 
-def _set_path(data: dict[str, Any], path: tuple[str, ...], value: Any) -> None:
+def _set_path(data: dict[str, Any], path: tuple[str, ...], value: Any, kind: str) -> None:
+    """Set ``value`` at ``path``; a section missing on the way starts from that field's default.
+
+    So ``--set trainer.network.hidden=64`` keeps the other keys of the default ``network`` section
+    instead of replacing the section by ``{"hidden": 64}``.
+    """
     node = data
+    model: type[BaseModel] | None = RunConfig
     for part in path[:-1]:
+        field = model.model_fields.get(part) if model is not None else None
         child = node.get(part)
+        if child is None and field is not None and not field.is_required():
+            child = field.get_default(call_default_factory=True)
         if isinstance(child, BaseModel):
             child = child.model_dump()
         if not isinstance(child, dict):
             child = {}
         node[part] = child
         node = child
+        if model is RunConfig and part == "trainer":
+            model = get_trainer(kind).config_model
+        else:
+            model = _model_of_annotation(field.annotation) if field is not None else None
     if isinstance(value, BaseModel):
         value = value.model_dump()
     node[path[-1]] = value

@@ -1,0 +1,91 @@
+"""``hme render``: a video of the scripted expert building a structure in Fetch Manipulate.
+
+The command takes options only, so that an optional positional run directory (to render a trained
+agent instead) can be added later without changing any existing invocation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from hme.cli.app import app
+
+CAMERAS = ("closeup", "authors")
+
+
+def record_scripted_video(
+    out: Path | None = None,
+    *,
+    task: str = "stack3",
+    n_blocks: int = 5,
+    seed: int = 0,
+    size: int = 480,
+    fps: int = 25,
+    camera: str = "closeup",
+    max_steps: int = 600,
+    frames_dir: Path | None = None,
+) -> tuple[Path, object]:
+    """Run the scripted expert on ``task`` in a rendered env and write the video; returns (path, episode).
+
+    ``out`` ends in .mp4 or .gif (default ``fetch_<task>_seed<seed>.mp4``); ``frames_dir`` also keeps
+    every frame as a PNG.
+    """
+    from hme.envs.fetch_manipulate import FetchManipulateEnv
+    from hme.envs.render import closeup_camera, write_png, write_video
+    from hme.envs.scripted import run_scripted_episode, task_moves
+
+    if camera not in CAMERAS:
+        raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
+    moves = task_moves(task, n_blocks)
+    out = Path(out) if out is not None else Path(f"fetch_{task}_seed{seed}.mp4")
+    frames = []
+    env = FetchManipulateEnv(n_blocks=n_blocks, render_mode="rgb_array", width=size, height=size)
+    try:
+        if camera == "closeup":
+            env.camera = closeup_camera()
+        episode = run_scripted_episode(
+            env, moves, seed=seed, max_steps=max_steps, on_step=lambda e: frames.append(e.render())
+        )
+    finally:
+        env.close()
+    path = write_video(out, frames, fps=fps)
+    if frames_dir is not None:
+        for index, frame in enumerate(frames):
+            write_png(Path(frames_dir) / f"frame_{index:04d}.png", frame)
+    return path, episode
+
+
+@app.command("render")
+def render(
+    out: Annotated[
+        Path | None, typer.Option(help="Video file (.mp4 or .gif); default fetch_<task>_seed<seed>.mp4")
+    ] = None,
+    n_blocks: Annotated[int, typer.Option(help="Blocks in the scene (2..5)")] = 5,
+    seed: Annotated[int, typer.Option(help="Reset seed: the blocks' start positions")] = 0,
+    task: Annotated[str, typer.Option(help="stack2..stack5, pyramid3 or pyramid3_stack2")] = "stack3",
+    size: Annotated[int, typer.Option(help="Frame width and height in pixels")] = 480,
+    fps: Annotated[int, typer.Option(help="Frames per second of the video")] = 25,
+    camera: Annotated[
+        str, typer.Option(help="closeup (the table) or authors (the authors' viewer)")
+    ] = "closeup",
+    frames_dir: Annotated[Path | None, typer.Option(help="Also write every frame as a PNG here")] = None,
+) -> None:
+    """Render the scripted expert building a stack (or pyramid) in Fetch Manipulate to a video."""
+    try:
+        path, episode = record_scripted_video(
+            out,
+            task=task,
+            n_blocks=n_blocks,
+            seed=seed,
+            size=size,
+            fps=fps,
+            camera=camera,
+            frames_dir=frames_dir,
+        )
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
+    verdict = "built" if episode.built and episode.stable else "NOT built"
+    typer.echo(f"wrote {path} ({task}, {n_blocks} blocks, seed {seed}: {verdict} in {episode.steps} steps)")

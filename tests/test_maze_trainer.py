@@ -1,0 +1,138 @@
+"""The maze trainer: a tiny run through the runner, resume and determinism, evaluation options, presets, and
+a small version of the issue's check that fails if the social partner stops helping."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hme.experiments.config import ConfigError
+from hme.experiments.presets import resolve
+from hme.train.run_dir import read_metrics
+from hme.train.runner import run
+from hme.train.trainer import TrainerContext, get_trainer
+
+TINY = ["trainer.updates_per_cycle=3"]
+
+
+def comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    """Metrics rows without the timing columns (they differ between runs)."""
+    return [{k: v for k, v in row.items() if k != "wall_s" and not k.startswith("profile/")} for row in rows]
+
+
+def build(preset: str, scale: str, overrides: list[str], seed: int = 0):
+    config = resolve(preset, scale, overrides, seed=seed)
+    return get_trainer("maze").factory(config, TrainerContext(None, logging.getLogger("test"), "cpu"))
+
+
+def test_tiny_run_resumes_with_identical_metrics_and_is_deterministic(tmp_path: Path) -> None:
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    run(resolve("maze-four-rooms-p100", "tiny", TINY, seed=3, epochs=2), straight, progress=False)
+    run(resolve("maze-four-rooms-p100", "tiny", TINY, seed=3, epochs=1), split, progress=False)
+    first_half = comparable(read_metrics(split / "metrics.csv"))
+    run(resolve("maze-four-rooms-p100", "tiny", TINY, seed=3, epochs=2), split, resume=True, progress=False)
+    rows = comparable(read_metrics(straight / "metrics.csv"))
+    assert [int(r["epoch"]) for r in rows] == [0, 1, 2]
+    assert first_half == rows[:2]  # same seed, same results
+    assert comparable(read_metrics(split / "metrics.csv")) == rows  # resumed run = uninterrupted run
+    last = rows[-1]
+    assert last["env_steps"] == 2 * 4 * 10 * 3 * 20 and last["updates"] == 2 * 3 * 3
+    assert 0 < last["coverage"] <= 1 and last["social_fraction"] > 0
+    assert all(f"sr/cell{k}" in last for k in range(1, 41)) and 0 <= last["global_sr"] <= 1
+    assert (straight / "checkpoints" / "latest.pt").is_file()
+
+
+def test_other_seed_gives_other_results(tmp_path: Path) -> None:
+    a = build("maze-four-rooms-p100", "tiny", TINY, seed=0)
+    b = build("maze-four-rooms-p100", "tiny", TINY, seed=1)
+    assert comparable([a.train_epoch(1)]) != comparable([b.train_epoch(1)])
+
+
+def test_evaluation_options_and_the_mujoco_backend() -> None:
+    trainer = build("maze-corridor-p10", "tiny", TINY)
+    trainer.train_epoch(1)
+    on_mujoco = trainer.evaluate({"backend": "mujoco"})
+    assert len([k for k in on_mujoco if k.startswith("sr/cell")]) == 41
+    assert 0.0 <= on_mujoco["global_sr"] <= 1.0
+    with pytest.raises(ValueError, match="unknown evaluation option"):
+        trainer.evaluate({"goals": "all"})
+    with pytest.raises(ValueError, match="backend"):
+        trainer.evaluate({"backend": "bullet"})
+    trainer.close()
+
+
+def test_state_dict_restores_the_trainer_exactly() -> None:
+    a = build("maze-four-rooms-p10", "tiny", TINY, seed=4)
+    a.train_epoch(1)
+    b = build("maze-four-rooms-p10", "tiny", TINY, seed=4)
+    b.load_state_dict(a.state_dict())
+    assert comparable([a.train_epoch(2)]) == comparable([b.train_epoch(2)])
+    assert comparable([a.evaluate()]) == comparable([b.evaluate()])
+
+
+def test_internalization_flag_turns_failed_beyond_goals_into_known_goals() -> None:
+    options = [*TINY, "trainer.internalization=true", "trainer.query_probability=0.5"]
+    trainer = build("maze-four-rooms-p100", "tiny", options, seed=2)
+    metrics = {}
+    for epoch in (1, 2, 3):
+        metrics = trainer.train_epoch(epoch)
+    assert metrics["beyond_failures"] > 0
+    assert metrics["internalized_goals"] > 0  # told, never reached: known goals beyond the graph
+    assert metrics["internalization_episodes"] > 0
+    assert trainer.evaluate()["known_goals"] >= trainer.graph.n_nodes
+    assert "internalized_goals" not in build("maze-four-rooms-p100", "tiny", TINY).train_epoch(1)
+
+
+def test_presets_cover_the_paper_and_reject_other_names() -> None:
+    config = resolve("maze-hard-p1")
+    assert (
+        config.kind == "maze" and config.trainer.maze == "hard" and config.trainer.query_probability == 0.01
+    )
+    assert config.trainer.chains * config.trainer.rollouts_per_cycle * config.trainer.cycles_per_epoch == 4000
+    assert config.trainer.updates_per_cycle == 30 and config.trainer.sac.batch_size == 256
+    assert config.trainer.network.kind == "flat" and not config.trainer.internalization
+    # a partial --set section keeps the other maze defaults
+    config = resolve("maze-four-rooms-p0", "paper", ["trainer.network.hidden=64"])
+    assert config.trainer.network.kind == "flat" and config.trainer.network.hidden == 64
+    with pytest.raises(ConfigError, match="p0, p1, p10, p100"):
+        resolve("maze-four-rooms-p5")
+    with pytest.raises(ConfigError, match="unknown maze"):
+        resolve("maze-spiral-p10")
+
+
+# The issue's check in small (Four Rooms, p = 0.1 vs p = 0, one seed): 32 chains of short cycles (more
+# social draws and graph updates per mini-episode) and a smaller network, so that both runs take under a
+# minute. Without the partner the agent stays around the first room (the full check allows its doorways
+# and one cell past each, 13 of 40 cells; 15 here); with it the agent gets well beyond (measured on this
+# seed: 0.300 vs 0.550).
+LEARN = [
+    "trainer.chains=32",
+    "trainer.rollouts_per_cycle=5",
+    "trainer.cycles_per_epoch=10",
+    "trainer.updates_per_cycle=20",
+    "trainer.network.hidden=128",
+    "trainer.sac.batch_size=128",
+    "trainer.replay.capacity_transitions=400000",
+]
+LEARN_EPOCHS = 5
+
+
+def coverage_after_training(preset: str) -> float:
+    trainer = build(preset, "paper", LEARN, seed=0)
+    for epoch in range(1, LEARN_EPOCHS + 1):
+        trainer.train_epoch(epoch)
+    coverage = trainer.evaluate()["coverage"]
+    trainer.close()
+    return coverage
+
+
+@pytest.mark.slow
+def test_social_partner_unlocks_exploration() -> None:
+    alone = coverage_after_training("maze-four-rooms-p0")
+    helped = coverage_after_training("maze-four-rooms-p10")
+    assert alone <= 15 / 40, f"without the partner the agent left the first room: coverage {alone}"
+    assert helped >= alone + 0.15, f"the partner did not help: coverage {helped} (p=0.1) vs {alone} (p=0)"
+    assert np.isfinite(helped)
