@@ -107,6 +107,27 @@ class FinalStats:
     def significant(self) -> bool:
         return bool(self.p < ALPHA)
 
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON data (NaN written as null)."""
+
+        def number(value: float) -> float | None:
+            return None if math.isnan(value) else float(value)
+
+        return {
+            "epoch": self.epoch,
+            "values": self.values.tolist(),
+            "mean": number(self.mean),
+            "std": number(self.std),
+            "t": number(self.t),
+            "p": number(self.p),
+            "significant": self.significant,
+        }
+
+
+def table_json(table: Mapping[str, Mapping[str, FinalStats]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """A final-value table (metric -> group -> stats) as plain JSON data."""
+    return {metric: {name: s.to_json() for name, s in by_group.items()} for metric, by_group in table.items()}
+
 
 @dataclass
 class ReportSection:
@@ -449,26 +470,9 @@ def _summary_json(
     groups: Mapping[str, Sequence[RunRecord]],
     reference: str | None,
 ) -> dict[str, Any]:
-    def number(value: float) -> float | None:
-        return None if math.isnan(value) else value
-
     return {
         "reference": reference,
         "alpha": ALPHA,
         "groups": {name: [str(r.path) for r in records] for name, records in groups.items()},
-        "final": {
-            metric: {
-                name: {
-                    "epoch": s.epoch,
-                    "values": s.values.tolist(),
-                    "mean": number(s.mean),
-                    "std": number(s.std),
-                    "t": number(s.t),
-                    "p": number(s.p),
-                    "significant": s.significant,
-                }
-                for name, s in by_group.items()
-            }
-            for metric, by_group in table.items()
-        },
+        "final": table_json(table),
     }

@@ -38,6 +38,7 @@ from hme.experiments.report import (
     format_mean_std,
     plot_curves,
     register_report_section,
+    table_json,
 )
 from hme.goals.evaluation import CLASS_NAMES
 from hme.train.run_dir import write_json
@@ -109,29 +110,7 @@ def table2_markdown(
 
 def table2_json(table: Mapping[str, Mapping[str, FinalStats]], reference: str | None) -> dict[str, Any]:
     """Table 2 as plain data (fractions, not percentages); NaN written as null."""
-
-    def number(value: float) -> float | None:
-        return None if math.isnan(value) else float(value)
-
-    return {
-        "reference": reference,
-        "alpha": ALPHA,
-        "rows": {
-            column: {
-                name: {
-                    "epoch": s.epoch,
-                    "values": s.values.tolist(),
-                    "mean": number(s.mean),
-                    "std": number(s.std),
-                    "t": number(s.t),
-                    "p": number(s.p),
-                    "significant": s.significant,
-                }
-                for name, s in by_group.items()
-            }
-            for column, by_group in table.items()
-        },
-    }
+    return {"reference": reference, "alpha": ALPHA, "rows": table_json(table)}
 
 
 # ---------------------------------------------------------------------------------------------- figures
