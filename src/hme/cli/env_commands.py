@@ -1,7 +1,5 @@
-"""``hme render``: a video of the scripted expert building a structure in Fetch Manipulate.
-
-The command takes options only, so that an optional positional run directory (to render a trained
-agent instead) can be added later without changing any existing invocation.
+"""``hme render [DIR]``: a video of the scripted expert building a structure in Fetch Manipulate, or,
+given a run directory, of that run's trained agent pursuing goals.
 """
 
 from __future__ import annotations
@@ -60,6 +58,11 @@ def record_scripted_video(
 
 @app.command("render")
 def render(
+    run_dir: Annotated[
+        Path | None,
+        typer.Argument(help="A Fetch run directory: render its trained agent instead of the scripted expert"),
+    ] = None,
+    checkpoint: Annotated[str, typer.Option(help="With DIR: 'latest' or 'epoch_<k>'")] = "latest",
     out: Annotated[
         Path | None, typer.Option(help="Video file (.mp4 or .gif); default fetch_<task>_seed<seed>.mp4")
     ] = None,
@@ -73,7 +76,19 @@ def render(
     ] = "closeup",
     frames_dir: Annotated[Path | None, typer.Option(help="Also write every frame as a PNG here")] = None,
 ) -> None:
-    """Render the scripted expert building a stack (or pyramid) in Fetch Manipulate to a video."""
+    """Render the scripted expert building a stack (or pyramid) in Fetch Manipulate to a video;
+    with DIR, render that run's trained agent pursuing evaluation goals."""
+    if run_dir is not None:
+        from hme.api import render_run
+
+        try:
+            path = render_run(
+                run_dir, out, checkpoint=checkpoint, seed=seed, width=size, height=size, fps=fps
+            )
+        except (ValueError, FileNotFoundError) as err:
+            raise typer.BadParameter(str(err)) from err
+        typer.echo(f"wrote {path} (agent of {run_dir}, checkpoint {checkpoint}, seed {seed})")
+        return
     try:
         path, episode = record_scripted_video(
             out,

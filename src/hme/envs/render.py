@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import ctypes.util
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -25,6 +24,7 @@ import mujoco
 import numpy as np
 
 from hme.envs.fetch_scene import VIEWER_CAMERA
+from hme.files import atomic_path
 
 RENDER_MODES = (None, "rgb_array")
 GL_BACKENDS = {"egl": "libegl1 libegl-mesa0", "osmesa": "libosmesa6"}
@@ -158,12 +158,6 @@ class OffscreenRenderer:
         self.close()
 
 
-def _atomic_target(path: Path) -> tuple[Path, int]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    return Path(temp), handle
-
-
 def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps: int = 25) -> Path:
     """Write RGB frames to an ``.mp4`` (H.264 through imageio-ffmpeg) or ``.gif``, atomically."""
     import imageio.v2 as imageio
@@ -174,9 +168,7 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
     frames = [np.asarray(f, dtype=np.uint8) for f in frames]
     if not frames:
         raise ValueError("write_video needs at least one frame")
-    temp, handle = _atomic_target(path)
-    os.close(handle)
-    try:
+    with atomic_path(path) as temp:
         if path.suffix.lower() == ".mp4":
             # yuv420p plays everywhere; it needs even sides, which macro_block_size 2 ensures.
             with imageio.get_writer(
@@ -192,9 +184,6 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
                     writer.append_data(frame)
         else:
             imageio.mimsave(temp, frames, format="GIF", duration=1000.0 / fps, loop=0)
-        os.replace(temp, path)
-    finally:
-        temp.unlink(missing_ok=True)
     return path
 
 
@@ -203,11 +192,6 @@ def write_png(path: str | os.PathLike[str], frame: np.ndarray) -> Path:
     import imageio.v2 as imageio
 
     path = Path(path)
-    temp, handle = _atomic_target(path)
-    os.close(handle)
-    try:
+    with atomic_path(path) as temp:
         imageio.imwrite(temp, np.asarray(frame, dtype=np.uint8), format="PNG")
-        os.replace(temp, path)
-    finally:
-        temp.unlink(missing_ok=True)
     return path

@@ -416,7 +416,7 @@ def write_report(
     sections += _kind_sections(out_dir, groups, reference, x)
     markdown = _render(root, sections)
     report_path = out_dir / "report.md"
-    from hme.train.run_dir import atomic_write_text
+    from hme.files import atomic_write_text
 
     atomic_write_text(report_path, markdown)
     write_json(out_dir / "summary.json", _summary_json(table, groups, reference))

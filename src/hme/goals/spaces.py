@@ -19,16 +19,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import zipfile
-from collections.abc import Hashable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Hashable, Sequence
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hme.files import atomic_path, atomic_write_bytes
 from hme.goals.generation import GENERATOR_VERSION, GENERATORS
 from hme.semantics.configuration import (
     Configuration,
@@ -376,7 +375,7 @@ class GoalSpace:
         }
 
     def write_json(self, path: str | Path) -> None:
-        _atomic_write_bytes(Path(path), json.dumps(self.to_json_dict()).encode())
+        atomic_write_bytes(Path(path), json.dumps(self.to_json_dict()).encode())
 
     def write_graphml(self, path: str | Path) -> None:
         """GraphML with node ids = indices and a ``configuration`` attribute ("1,-1,...") per node."""
@@ -395,7 +394,7 @@ class GoalSpace:
         graph.add_edges_from((str(u), str(v)) for u, v in self.edges.tolist())
         graph.graph.update(name=self.name, n_blocks=self.n_blocks or 0, kind=self.kind)
         path = Path(path)
-        with _atomic_target(path) as tmp:
+        with atomic_path(path) as tmp:
             nx.write_graphml(graph, tmp)
 
     # persistence -------------------------------------------------------------------------------
@@ -453,29 +452,9 @@ class GoalSpace:
 # ----------------------------------------------------------------------------------------------------
 
 
-@contextmanager
-def _atomic_target(path: Path) -> Iterator[str]:
-    """Yield a temp path next to ``path``; it replaces ``path`` only if the block succeeds."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(handle)
-    os.chmod(tmp, 0o644)  # mkstemp creates 0600; cache and export files are ordinary readable files
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def _atomic_write_bytes(path: Path, payload: bytes) -> None:
-    with _atomic_target(path) as tmp, open(tmp, "wb") as handle:
-        handle.write(payload)
-
-
 def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Like ``np.savez`` but with fixed zip timestamps, so equal arrays give equal bytes."""
-    with _atomic_target(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as archive:
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as archive:
         for key in sorted(arrays):
             info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             with archive.open(info, "w") as member:
