@@ -1,4 +1,9 @@
-"""Fetch presets of the individual agent: ``individual`` (the paper) and ``individual-authors-code``.
+"""Fetch presets: the individual agent (``individual``, ``individual-authors-code``) and HME's conditions.
+
+HME (paper §4.2-4.3, Table 2): ``hme-20`` .. ``hme-200`` (active queries with that beta), ``social``
+(beta = 0, oracle goal space), ``hme-50-no-internalization``, ``hme-50-beyond-only``, the family
+``hme-fixed-<percent>`` (constant query probability) and ``hme-50-authors-code``; the non-social baselines
+``acl-lp`` and ``go-explore-{uniform,novelty,lp,social}`` (§4.2).
 
 Each preset is a function of the scale. ``paper``: 5 blocks, the paper's networks and budget; ``tiny``:
 2 blocks, small networks, a few minutes on 2 cores (tests, demos, quick comparisons). Every difference
@@ -9,10 +14,11 @@ between the paper and the authors' code is one named field of the trainer sectio
 from __future__ import annotations
 
 import math
+from functools import partial
 from typing import Any
 
 from hme.experiments.config import Scale
-from hme.experiments.presets import register_preset
+from hme.experiments.presets import register_preset, register_preset_family
 
 PAPER_EPISODES = 250_000
 """The paper's budget (§5)."""
@@ -99,3 +105,124 @@ register_preset(
     individual_authors_code,
     "The individual agent as in the authors' released code (relation network, direct goals, 200 steps).",
 )
+
+
+HME_BETAS = (20, 50, 100, 200)
+"""The paper's social sensitivities (Table 2)."""
+
+TINY_WINDOW_EPISODES = 100
+"""N_e at the tiny scale: a tiny epoch is about 100 episodes (4 worlds x 10 rollouts x 5 cycles / ~2)."""
+
+PAPER_WINDOW_EPISODES = 6000
+"""N_e of the paper (and of the authors' code at W = 20: 150 cycles x 2 W episodes)."""
+
+
+def _with_social(base: dict[str, Any], scale: Scale, **trainer: Any) -> dict[str, Any]:
+    """``base`` (an individual preset) with HME's trainer sections merged in; N_e set for the scale."""
+    window = TINY_WINDOW_EPISODES if scale == "tiny" else PAPER_WINDOW_EPISODES
+    update = _merge({"queries": {"window_episodes": window}}, trainer)
+    return {**base, "trainer": _merge(base["trainer"], update)}
+
+
+def hme(scale: Scale, beta: float = 50.0) -> dict[str, Any]:
+    """HME with active queries of social sensitivity ``beta`` and the minimal goal space (paper §3.3)."""
+    return _with_social(individual(scale), scale, queries={"mode": "active", "beta": beta})
+
+
+def social(scale: Scale) -> dict[str, Any]:
+    """Always asks (beta = 0), on the oracle goal space (paper A.2)."""
+    return _with_social(
+        individual(scale), scale, queries={"mode": "active", "beta": 0.0}, social={"goal_space": "oracle"}
+    )
+
+
+def hme_no_internalization(scale: Scale) -> dict[str, Any]:
+    """HME-50 whose told goals are not added to the known goals."""
+    return _with_social(hme(scale, 50.0), scale, social={"internalization": False})
+
+
+def hme_beyond_only(scale: Scale) -> dict[str, Any]:
+    """HME-50 B: from a reset, a beyond goal next to a reached stepping stone, no frontier goal first."""
+    return _with_social(hme(scale, 50.0), scale, social={"beyond_only": True})
+
+
+def hme_fixed(scale: Scale, percent: str) -> dict[str, Any]:
+    """HME with a constant query probability of ``percent`` % (authors' ``--fixed-queries``)."""
+    value = int(percent)
+    if not 0 <= value <= 100:
+        raise ValueError(f"hme-fixed-<percent> needs a percent in 0..100, got {percent!r}")
+    return _with_social(individual(scale), scale, queries={"mode": "fixed", "fixed_probability": value / 100})
+
+
+def hme_authors_code(scale: Scale) -> dict[str, Any]:
+    """HME-50 as the authors' code runs it: its individual agent, the reward regressor as competence,
+    frontier goals among all reached nodes, no social episode in the 6 free-play epochs (notes §2.4, §4)."""
+    after = 0 if scale == "tiny" else 6 * 20 * 2 * 50
+    return _with_social(
+        individual_authors_code(scale),
+        scale,
+        queries={"mode": "active", "beta": 50.0},
+        competence={"target": "reward"},
+        social={"frontier": "all_reached", "after_episodes": after},
+    )
+
+
+GO_EXPLORE_STONES = ("uniform", "novelty", "lp", "social")
+"""Go-Explore's stepping-stone choices (paper §4.2)."""
+
+
+def acl_lp(scale: Scale) -> dict[str, Any]:
+    """ACL-LP: individual episodes towards the highest-|LP| goal of 50 uniform known goals."""
+    return _with_social(individual(scale), scale, goals={"kind": "acl-lp"})
+
+
+def go_explore(scale: Scale, stone: str) -> dict[str, Any]:
+    """Go-Explore: with probability 0.8 reach a stepping stone, then one rollout of random actions."""
+    return _with_social(individual(scale), scale, goals={"kind": "go-explore", "stepping_stone": stone})
+
+
+def _register_hme() -> None:
+    for beta in HME_BETAS:
+        register_preset(
+            f"hme-{beta}",
+            "fetch",
+            partial(hme, beta=float(beta)),
+            f"HME: active queries with beta = {beta}, minimal goal space (paper Table 2).",
+        )
+    register_preset("social", "fetch", social, "Always asks the partner (beta = 0), oracle goal space.")
+    register_preset(
+        "hme-50-no-internalization",
+        "fetch",
+        hme_no_internalization,
+        "HME-50 without internalization of the partner's goals.",
+    )
+    register_preset(
+        "hme-50-beyond-only",
+        "fetch",
+        hme_beyond_only,
+        "HME-50 B: beyond goals from a reset, no frontier goal first.",
+    )
+    register_preset_family(
+        r"hme-fixed-(?P<percent>\d+)",
+        "fetch",
+        hme_fixed,
+        "HME with a constant query probability (percent).",
+        "hme-fixed-10",
+    )
+    register_preset(
+        "hme-50-authors-code",
+        "fetch",
+        hme_authors_code,
+        "HME-50 as in the authors' released code (relation networks, reward regressor, direct goals).",
+    )
+    register_preset("acl-lp", "fetch", acl_lp, "ACL baseline: goals of highest |learning progress|.")
+    for stone in GO_EXPLORE_STONES:
+        register_preset(
+            f"go-explore-{stone}",
+            "fetch",
+            partial(go_explore, stone=stone),
+            f"Go-Explore: reach a stepping stone ({stone}), then explore with random actions.",
+        )
+
+
+_register_hme()

@@ -1,0 +1,205 @@
+"""Evaluation of the Fetch agent (paper §4.1, A.3; authors_code_notes §7).
+
+Class evaluation: ``goals_per_class`` (20) goals drawn uniformly from every evaluation class, every world
+reset to a coplanar start, the deterministic policy (tanh of the mean). Two protocols:
+
+* ``planner`` (paper, GANGSTR): the safest path on the agent's semantic graph from the start configuration
+  to the goal (a direct attempt when the graph has no path), one rollout of ``rollout_length`` steps per
+  sub-goal, stopping at the first failed sub-goal; success = the configuration at the end equals the goal.
+* ``direct`` (authors' code): the goal itself for up to ``direct_steps`` (200) steps, stopping early at an
+  exact match, so success = the goal was matched at some step.
+
+``global_sr`` is the mean over the paper's 10 classes (those that exist for N blocks); C3 is logged apart
+as ``sr/C3``. The oracle evaluation (``hme eval DIR --goals oracle``) runs every goal of the oracle space
+the agent knows once and reports ``oracle/sr`` and ``oracle/coverage`` = known oracle goals / oracle goals
+(the authors' ``evaluate_goals.py``).
+
+All worlds of one evaluation run batched in one vector env (``20 x classes`` worlds; the oracle goals in
+chunks of ``max_worlds``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from hme.goals.evaluation import count_by_class, global_score_classes, sample_goals
+from hme.semantics.configuration import pack_configurations, unpack_configurations
+from hme.train.fetch_episodes import ActFn, PlannerSettings, Profile, plan_paths, run_rollout
+
+if TYPE_CHECKING:
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.envs.vector import FetchManipulateVectorEnv
+
+EVAL_OPTIONS = {"goals": ("classes", "oracle")}
+"""Options ``hme eval`` accepts (``--goals``) and their values."""
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    """How goals are pursued in evaluation."""
+
+    protocol: Literal["planner", "direct"]
+    goals_per_class: int
+    rollout_length: int
+    direct_steps: int
+    max_path_nodes: int
+    stability_window: int
+    max_worlds: int
+
+
+class Evaluator:
+    """Runs evaluations on its own vector env (built lazily, one size per number of goals)."""
+
+    def __init__(
+        self,
+        n_blocks: int,
+        settings: EvalSettings,
+        make_env: Callable[[int], FetchManipulateVectorEnv],
+        on_step: Callable[[], None] | None = None,
+    ) -> None:
+        self.n_blocks = n_blocks
+        self.settings = settings
+        self._make_env = make_env
+        self.on_step = on_step
+        """Called after every evaluation step (the video renderer grabs its frames there)."""
+        self._envs: dict[int, FetchManipulateVectorEnv] = {}
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+    def env(self, worlds: int) -> FetchManipulateVectorEnv:
+        """The evaluation env of ``worlds`` worlds (built on first use)."""
+        if worlds not in self._envs:
+            self._envs[worlds] = self._make_env(worlds)
+        return self._envs[worlds]
+
+    def pursue(
+        self,
+        goals: np.ndarray,
+        act: ActFn,
+        graph: SemanticGraph,
+        rng: np.random.Generator,
+        profile: Profile,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pursue each goal row from a fresh coplanar reset; returns (success (G,), start and final
+        configuration codes (G,)). Goals are run in chunks of ``max_worlds`` worlds."""
+        results = [
+            self._pursue_chunk(goals[start : start + self.settings.max_worlds], act, graph, rng, profile)
+            for start in range(0, goals.shape[0], self.settings.max_worlds)
+        ]
+        if not results:
+            return np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        success, starts, finals = (np.concatenate(parts) for parts in zip(*results, strict=True))
+        return success, starts, finals
+
+    def _pursue_chunk(
+        self, goals: np.ndarray, act: ActFn, graph: SemanticGraph, rng: np.random.Generator, profile: Profile
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        env = self.env(goals.shape[0])
+        s = self.settings
+        seeds = rng.integers(0, 2**31 - 1, size=env.num_envs)
+        with profile("physics"):
+            obs, _ = env.reset(seed=seeds, options={"goals": goals})
+        goal_codes = pack_configurations(goals, check=False)
+        starts = pack_configurations(obs["achieved_goal"], check=False)
+        if s.protocol == "direct":
+            batch, _ = run_rollout(env, obs, act, s.direct_steps, s.stability_window, profile, self.on_step)
+            reached = batch.first_success_step > 0
+            final = np.where(reached, goal_codes, pack_configurations(batch.achieved[:, -1], check=False))
+            return reached, starts, final
+        with profile("bookkeeping"):
+            planner = PlannerSettings("graph", 0.0, 1, s.max_path_nodes)
+            paths = plan_paths(starts.tolist(), goal_codes.tolist(), graph, planner, rng=None)
+        success, final = self._follow(env, obs, paths, act, profile)
+        return success, starts, final
+
+    def _follow(
+        self,
+        env: FetchManipulateVectorEnv,
+        obs: dict[str, np.ndarray],
+        paths: list[list[Hashable]],
+        act: ActFn,
+        profile: Profile,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Rollouts along each world's path until every world has finished its path or failed a sub-goal;
+        a finished world keeps being stepped (batched) but its final configuration is frozen."""
+        k = env.num_envs
+        position = np.zeros(k, dtype=np.int64)
+        lengths = np.array([len(p) for p in paths], dtype=np.int64)
+        finished = np.zeros(k, dtype=bool)
+        final = pack_configurations(obs["achieved_goal"], check=False)
+        while not finished.all():
+            subgoals = np.array(
+                [paths[w][min(position[w], lengths[w] - 1)] for w in range(k)], dtype=np.int64
+            )
+            with profile("physics"):
+                obs = env.set_goals(unpack_configurations(subgoals, self.n_blocks))
+            batch, obs = run_rollout(
+                env,
+                obs,
+                act,
+                self.settings.rollout_length,
+                self.settings.stability_window,
+                profile,
+                self.on_step,
+            )
+            end = pack_configurations(batch.achieved[:, -1], check=False)
+            final = np.where(finished, final, end)
+            position += 1
+            finished |= ~batch.success | (position >= lengths)
+        targets = np.array([p[-1] for p in paths], dtype=np.int64)
+        return final == targets, final
+
+    def evaluate_classes(
+        self,
+        act: ActFn,
+        graph: SemanticGraph,
+        memory: GoalMemory,
+        rng: np.random.Generator,
+        profile: Profile,
+    ) -> dict[str, float]:
+        """Per-class success rates, ``global_sr``, and what the agent knows per class."""
+        per_class = sample_goals(self.n_blocks, self.settings.goals_per_class, rng)
+        names = list(per_class)
+        goals = np.concatenate([per_class[name] for name in names])
+        success, _, _ = self.pursue(goals, act, graph, rng, profile)
+        rates = success.reshape(len(names), self.settings.goals_per_class).mean(axis=1)
+        metrics: dict[str, float] = {
+            f"sr/{name}": float(rate) for name, rate in zip(names, rates, strict=True)
+        }
+        scored = global_score_classes(self.n_blocks)
+        metrics["global_sr"] = float(np.mean([metrics[f"sr/{name}"] for name in scored]))
+        known = count_by_class(memory.goals) if len(memory) else dict.fromkeys(names, 0)
+        metrics.update({f"known/{name}": int(known.get(name, 0)) for name in names})
+        return metrics
+
+    def evaluate_oracle(
+        self,
+        act: ActFn,
+        graph: SemanticGraph,
+        memory: GoalMemory,
+        rng: np.random.Generator,
+        profile: Profile,
+    ) -> dict[str, float]:
+        """Success over every oracle goal the agent knows, and the coverage of the oracle space."""
+        from hme.goals.spaces import load_goal_space
+
+        space = load_goal_space("oracle", self.n_blocks)
+        oracle = space.vectors()
+        codes = pack_configurations(oracle, check=False)
+        known = memory.contains(codes.tolist()) if len(memory) else np.zeros(codes.size, dtype=bool)
+        success, _, _ = self.pursue(oracle[known], act, graph, rng, profile)
+        return {
+            "oracle/size": int(codes.size),
+            "oracle/known": int(known.sum()),
+            "oracle/coverage": float(known.mean()),
+            "oracle/sr": float(success.mean()) if success.size else float("nan"),
+            "oracle/sr_all": float(success.sum() / codes.size),
+        }

@@ -1,0 +1,380 @@
+"""The GANGSTR individual autotelic agent on Fetch Manipulate and its trainer (kind ``fetch``).
+
+One learner process (``torch.set_num_threads(1)`` on the CPU). Epoch = ``cycles_per_epoch`` cycles; cycle =
+
+1. collect: every one of the K worlds of the vector env runs ``rollouts_per_world`` rollouts of
+   ``rollout_length`` steps, episode after episode, each episode a planner path towards a goal drawn
+   uniformly from the known goals (:mod:`hme.train.fetch_episodes`); after each batched rollout the goal
+   memory (configurations reached stably), the semantic graph (edges, EMA success rates), the replay
+   (float32 observations, int8 configurations) and the observation normaliser take the new data;
+2. update: ``updates_per_cycle`` SAC updates on batches of ``sac.batch_size`` transitions relabelled by
+   multi-criteria HER.
+
+HME (paper §3.2-3.3, Algorithm 2) is wired in through :class:`hme.train.fetch_social.SocialEpisodes`:
+episodes may be social (sections ``queries``, ``competence``, ``social``), or follow a baseline's goal
+source (``goals``: ACL-LP, Go-Explore); docs/hme_protocol.md, "Wiring". With the defaults (beta = inf,
+known goals) the agent never asks and runs exactly as the individual agent.
+
+Before the first cycle, ``warmup_episodes`` episodes are collected with uniformly random actions (paper
+§A.6: 10 000; the authors' code has no random phase, its 6 "free-play" epochs are ordinary individual
+episodes, so the ``-authors-code`` preset sets 0). Warm-up cycles update like the others.
+
+Cycle k always collects with the weights left by cycle k-1's updates (one process, sequential), so a run is
+deterministic on the CPU: the same seed gives the same metrics, timing columns (``wall_s``,
+``profile/*``) aside. Every RNG is a numpy Generator or torch Generator derived from the run seed and
+checkpointed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from functools import partial
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from hme.agent.competence import CompetenceConfig
+from hme.agent.learning_progress import ActiveQueryConfig
+from hme.experiments.config import RunConfig
+from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
+from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile, RolloutBatch
+from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
+from hme.train.fetch_social import GoalSourceConfig, SocialConfig, SocialEpisodes
+from hme.train.trainer import TrainerContext, register_trainer
+
+
+class FetchTrainerConfig(BaseModel):
+    """The ``trainer`` section of a ``fetch`` run. Defaults are the paper's (Table 4, A.4-A.6)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_blocks: int = Field(5, ge=2, le=5, description="Blocks on the table (paper: 5).")
+    worlds: int = Field(
+        24, ge=1, description="K worlds of the vector env stepped together (paper: 24 MPI workers)."
+    )
+    physics_threads: int | None = Field(
+        None,
+        ge=1,
+        description="Threads of the vector env's physics pool (None: every CPU of the process; results do "
+        "not depend on it).",
+    )
+    rollout_length: int = Field(
+        40, ge=10, description="Steps per rollout (paper 40; authors' code 200, one goal per episode)."
+    )
+    rollouts_per_world: int = Field(
+        10, ge=1, description="Rollouts per world per cycle (paper: nb_rollouts_per_mpi = 10; authors: 2)."
+    )
+    cycles_per_epoch: int = Field(50, ge=1, description="Cycles per epoch (paper: 50).")
+    updates_per_cycle: int = Field(
+        30,
+        ge=0,
+        description="SAC updates per cycle: with sac.batch_size, the update-to-data ratio (paper: 30).",
+    )
+    planner: Literal["graph", "direct"] = Field(
+        "graph",
+        description="'graph': GANGSTR's path planner (paper); 'direct': pursue the goal (authors' HME).",
+    )
+    shortest_ratio: float = Field(
+        0.5, ge=0.0, le=1.0, description="Probability of one of the k shortest paths vs the safest (0.5)."
+    )
+    shortest_paths: int = Field(5, ge=1, description="k shortest paths to sample from (Table 4: 5).")
+    max_path_nodes: int = Field(10, ge=2, description="Longest planned path, start included (10).")
+    edge_prior: float = Field(0.5, ge=0.0, le=1.0, description="SR of a new graph edge (Table 4: 0.5).")
+    edge_ema_rate: float = Field(0.01, gt=0.0, le=1.0, description="EMA rate of edge SRs (Table 4: 0.01).")
+    stability_window: int = Field(
+        10, ge=1, description="Final achieved configurations that must be equal to count as reached (10)."
+    )
+    reset_between_episodes: Literal["always", "if_fallen"] = Field(
+        "always",
+        description="'always': reset before every episode (paper); 'if_fallen': only when a block fell "
+        "(authors' code).",
+    )
+    warmup_episodes: int = Field(
+        10_000,
+        ge=0,
+        description="Episodes with random actions before the first cycle (paper 10 000; authors 0).",
+    )
+    eval_protocol: Literal["planner", "direct"] = Field(
+        "planner",
+        description="'planner': safest path, rollout_length per sub-goal (paper); 'direct': the goal for "
+        "eval_direct_steps with early stop (authors).",
+    )
+    eval_goals_per_class: int = Field(20, ge=1, description="Evaluation goals per class (paper: 20).")
+    eval_direct_steps: int = Field(200, ge=1, description="Steps of a direct evaluation (authors: 200).")
+    eval_max_worlds: int = Field(256, ge=1, description="Most worlds stepped together in an evaluation.")
+    network: NetworkConfig = Field(default_factory=NetworkConfig)
+    sac: SACConfig = Field(
+        default_factory=SACConfig,
+        description="SAC; sac.batch_size is the effective batch (paper: 24 workers x 256 summed = 6144).",
+    )
+    her: HERConfig = Field(default_factory=HERConfig)
+    normalizer: NormalizerConfig = Field(default_factory=NormalizerConfig)
+    replay: ReplayConfig = Field(default_factory=ReplayConfig)
+    queries: ActiveQueryConfig = Field(
+        default_factory=lambda: ActiveQueryConfig(beta=math.inf),
+        description="Active queries (P_query, paper eq. 1); beta = inf (default): the individual agent.",
+    )
+    competence: CompetenceConfig = Field(
+        default_factory=CompetenceConfig,
+        description="Competence estimator of active queries (trained as a SAC auxiliary when beta is "
+        "finite and positive): target 'success' (paper) or 'reward' (authors' code).",
+    )
+    social: SocialConfig = Field(default_factory=SocialConfig, description="Social partner and protocol.")
+    goals: GoalSourceConfig = Field(
+        default_factory=GoalSourceConfig,
+        description="Goals of non-social episodes: known goals (GANGSTR), ACL-LP or Go-Explore (§4.2).",
+    )
+
+    @field_validator("queries", mode="before")
+    @classmethod
+    def _individual_by_default(cls, value: Any) -> Any:
+        """A ``queries`` section without ``beta`` keeps the trainer's default beta = inf (ActiveQueryConfig's
+        own default is 50), so that setting e.g. only ``window_episodes`` never turns on social episodes."""
+        if isinstance(value, Mapping) and "beta" not in value:
+            return {**value, "beta": math.inf}
+        return value
+
+    @model_validator(mode="after")
+    def _check_windows(self) -> FetchTrainerConfig:
+        for name, steps in (
+            ("rollout_length", self.rollout_length),
+            ("eval_direct_steps", self.eval_direct_steps),
+        ):
+            if self.stability_window > steps + 1:
+                raise ValueError(
+                    f"stability_window {self.stability_window} needs rollouts of at least "
+                    f"{self.stability_window - 1} steps, but {name} is {steps}"
+                )
+        return self
+
+
+def _rng(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, stream]))
+
+
+class FetchTrainer:
+    """The individual GANGSTR agent: batched collection, goal memory, semantic graph, SAC + HER."""
+
+    latest_only_state = frozenset({"replay"})
+
+    def __init__(self, config: RunConfig, context: TrainerContext) -> None:
+        import torch
+
+        from hme.agent.competence import CompetenceEstimator, competence_auxiliary, start_configuration
+        from hme.agent.goal_memory import GoalMemory
+        from hme.agent.learning_progress import QueryProbability
+        from hme.agent.semantic_graph import SemanticGraph
+        from hme.envs.fetch_core import ACTION_DIM, observation_dim
+        from hme.rl.her import MultiCriteriaRelabeler
+        from hme.rl.networks import build_actor_critic
+        from hme.rl.normalizer import RunningNormalizer
+        from hme.rl.replay import RolloutReplay
+        from hme.rl.sac import SACAgent
+        from hme.semantics.layout import layout
+
+        if context.device == "cpu":
+            torch.set_num_threads(1)
+        self.settings: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
+        self.logger = context.logger
+        s = self.settings
+        self.seed = config.seed
+        dim = layout(s.n_blocks).dim
+        obs_dim = observation_dim(s.n_blocks)
+        self.collect_rng = _rng(config.seed, 1)
+        self.her_rng = _rng(config.seed, 2)
+        self.eval_rng = _rng(config.seed, 3)
+        self.action_rng = _rng(config.seed, 4)
+        networks = build_actor_critic(
+            s.network, obs_dim=obs_dim, goal_dim=dim, action_dim=ACTION_DIM, seed=config.seed
+        )
+        sac = s.sac.model_copy(update={"device": context.device})
+        normalizer = RunningNormalizer(obs_dim, eps=s.normalizer.eps, clip=s.normalizer.clip)
+        self.queries = QueryProbability(s.queries)
+        self.competence: CompetenceEstimator | None = None
+        auxiliaries = []
+        if self.queries.needs_competence or s.goals.needs_lp:
+            self.competence = CompetenceEstimator(s.n_blocks, s.competence, seed=config.seed + 104729)
+            auxiliaries.append(competence_auxiliary(self.competence))
+        self._query_start = start_configuration(s.n_blocks)
+        self.agent = SACAgent(networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919)
+        self.replay = RolloutReplay(
+            s.replay.capacity_transitions, s.rollout_length, obs_dim, dim, ACTION_DIM, achieved_dtype=np.int8
+        )
+        self.sampler = MultiCriteriaRelabeler(s.n_blocks, s.her.strategy, s.her.k, s.her.reward)
+        self.memory = GoalMemory(dim, np.int8)
+        self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
+        self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
+        self.env = self._make_env(s.worlds)
+        self.runner = EpisodeRunner(
+            self.env,
+            s.rollout_length,
+            s.stability_window,
+            PlannerSettings(s.planner, s.shortest_ratio, s.shortest_paths, s.max_path_nodes),
+            s.reset_between_episodes,
+        )
+        self.evaluator = Evaluator(
+            s.n_blocks,
+            EvalSettings(
+                s.eval_protocol,
+                s.eval_goals_per_class,
+                s.rollout_length,
+                s.eval_direct_steps,
+                s.max_path_nodes,
+                s.stability_window,
+                s.eval_max_worlds,
+            ),
+            self._make_env,
+        )
+        self.profile = Profile()
+        self.counters = {"episodes": 0, "env_steps": 0, "updates": 0, "rollouts": 0, "warmup_episodes": 0}
+        self._losses: dict[str, list[float]] = {}
+        self._epoch_rollouts = np.zeros(3, dtype=np.int64)  # rollouts, successful, stable (this epoch)
+
+    def _make_env(self, worlds: int) -> Any:
+        from hme.envs.vector import FetchManipulateVectorEnv
+
+        return FetchManipulateVectorEnv(
+            worlds, n_blocks=self.settings.n_blocks, num_threads=self.settings.physics_threads
+        )
+
+    # ------------------------------------------------------------------------------------ acting
+    def act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Stochastic policy actions for a batch (training)."""
+        return self.agent.act(obs, achieved, goal, deterministic=False)
+
+    def act_deterministic(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """tanh(mean) actions for a batch (evaluation)."""
+        return self.agent.act(obs, achieved, goal, deterministic=True)
+
+    def _random_act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)
+
+    # ---------------------------------------------------------------------------------- training
+    def _store(self, batch: RolloutBatch) -> None:
+        """Goal memory, semantic graph, replay and normaliser take one batched rollout."""
+        with self.profile("bookkeeping"):
+            starts, goals, ends = batch.codes()
+            stable = batch.stable
+            if stable.any():
+                self.memory.add_reached(ends[stable], batch.achieved[stable, -1])
+                self.social.observe(batch.achieved[stable, -1])
+            if self.settings.planner == "graph":
+                self.graph.update_from_rollouts(starts, goals, ends, batch.success, stable)
+            self.replay.store(batch.obs, batch.achieved, batch.goal, batch.action)
+            self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
+            self._epoch_rollouts += np.array([len(stable), batch.success.sum(), stable.sum()])
+
+    def _cycle(self, act: Any) -> int:
+        counts = self.runner.collect(
+            self.settings.rollouts_per_world,
+            act,
+            self.memory,
+            self.graph,
+            self.collect_rng,
+            self._store,
+            self.profile,
+            self.social,
+            self.counters["episodes"],
+        )
+        self.counters["episodes"] += counts.episodes
+        self.counters["rollouts"] += counts.rollouts
+        self.counters["env_steps"] += counts.env_steps
+        with self.profile("updates"):
+            for _ in range(self.settings.updates_per_cycle):
+                batch = self.sampler.sample(self.replay, self.agent.config.batch_size, self.her_rng)
+                for key, value in self.agent.update(batch).items():
+                    self._losses.setdefault(key, []).append(value)
+                self.counters["updates"] += 1
+        if self.competence is not None:
+            with self.profile("bookkeeping"):
+                competence = partial(self.competence.competence, start_configuration=self._query_start)
+                self.queries.update(self.counters["episodes"], self.memory.goals, competence, self.social.rng)
+        return counts.episodes
+
+    def train_epoch(self, epoch: int) -> dict[str, float]:
+        """Warm-up (once, before the first cycle), then ``cycles_per_epoch`` cycles."""
+        self.social.allowed = False  # no social episode during warm-up
+        while self.counters["warmup_episodes"] < self.settings.warmup_episodes:
+            self.counters["warmup_episodes"] += self._cycle(self._random_act)
+        self.social.allowed = True
+        for _ in range(self.settings.cycles_per_epoch):
+            self._cycle(self.act)
+        self.runner.settle()
+        losses = {key: float(np.mean(values)) for key, values in sorted(self._losses.items())}
+        self._losses = {}
+        rollouts, successful, stable = self._epoch_rollouts.tolist()
+        self._epoch_rollouts[:] = 0
+        c = self.counters
+        metrics: dict[str, float] = {
+            **{key: int(value) for key, value in c.items()},
+            "update_to_data": c["updates"] * self.agent.config.batch_size / max(c["env_steps"], 1),
+            "replay_rollouts": int(self.replay.size),
+            "mean_edge_sr": self.graph.mean_edge_sr(),
+            "rollout_success": successful / max(rollouts, 1),
+            "rollout_stable": stable / max(rollouts, 1),
+            **losses,
+            **self.social.metrics(),
+        }
+        metrics.update(self.profile.take())
+        return metrics
+
+    # -------------------------------------------------------------------------------- evaluation
+    def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
+        """Class evaluation (training, or ``goals=classes``) or the oracle evaluation (``goals=oracle``)."""
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(EVAL_OPTIONS))
+        if unknown:
+            raise ValueError(
+                f"unknown evaluation option(s) {', '.join(unknown)}; expected: {', '.join(EVAL_OPTIONS)}"
+            )
+        goals = options.get("goals", "classes")
+        if goals not in EVAL_OPTIONS["goals"]:
+            raise ValueError(f"goals must be one of {', '.join(EVAL_OPTIONS['goals'])}, got {goals!r}")
+        profile = Profile()
+        evaluate = self.evaluator.evaluate_oracle if goals == "oracle" else self.evaluator.evaluate_classes
+        started = time.perf_counter()
+        metrics = evaluate(self.act_deterministic, self.graph, self.memory, self.eval_rng, profile)
+        metrics["known_goals"] = len(self.memory)
+        metrics["graph_nodes"] = self.graph.n_nodes
+        metrics["graph_edges"] = self.graph.n_edges
+        metrics["profile/evaluation"] = time.perf_counter() - started
+        return metrics
+
+    # -------------------------------------------------------------------------------- checkpoint
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent.state_dict(),
+            "replay": self.replay.state_dict(),
+            "memory": self.memory.state_dict(),
+            "graph": self.graph.state_dict(),
+            "worlds": self.runner.state_dict(),
+            "rngs": {
+                name: getattr(self, name).bit_generator.state
+                for name in ("collect_rng", "her_rng", "eval_rng", "action_rng")
+            },
+            "counters": dict(self.counters),
+            "social": self.social.state_dict(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.agent.load_state_dict(state["agent"])
+        if "replay" in state:
+            self.replay.load_state_dict(state["replay"])
+        self.memory.load_state_dict(state["memory"])
+        self.graph.load_state_dict(state["graph"])
+        self.runner.load_state_dict(state["worlds"])
+        for name, rng_state in state["rngs"].items():
+            getattr(self, name).bit_generator.state = rng_state
+        self.counters = {key: int(value) for key, value in state["counters"].items()}
+        if "social" in state:  # checkpoints of the individual trainer before HME was wired in have none
+            self.social.load_state_dict(state["social"])
+
+    def close(self) -> None:
+        self.evaluator.close()
+        self.env.close()
+
+
+register_trainer("fetch", FetchTrainerConfig, FetchTrainer)

@@ -1,0 +1,198 @@
+"""The Fetch trainer end to end: presets, runs, determinism, resume, evaluation options, checkpoints.
+
+Runs are tiny (2 blocks, 2 worlds, short rollouts, a handful of updates) but real: MuJoCo worlds, torch
+networks, real run directories.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hme.experiments.config import ConfigError
+from hme.experiments.presets import resolve
+from hme.train.run_dir import read_metrics
+from hme.train.runner import evaluate_run, resume_config, run
+
+SMALL = [
+    "trainer.worlds=2",
+    "trainer.rollout_length=12",
+    "trainer.stability_window=5",
+    "trainer.rollouts_per_world=3",
+    "trainer.cycles_per_epoch=2",
+    "trainer.updates_per_cycle=3",
+    "trainer.warmup_episodes=4",
+    "trainer.eval_goals_per_class=2",
+    "trainer.eval_direct_steps=12",
+    "trainer.max_path_nodes=3",
+    "trainer.network.hidden=16",
+    "trainer.sac.batch_size=32",
+    "trainer.replay.capacity_transitions=2400",
+]
+
+
+def _config(preset: str, epochs: int, extra: tuple[str, ...] = ()):
+    return resolve(preset, "tiny", [*SMALL, *extra], seed=3, epochs=epochs)
+
+
+def _comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    """Rows without the timing columns; NaN replaced by a marker so rows compare with ==."""
+    return [
+        {
+            key: ("nan" if isinstance(value, float) and math.isnan(value) else value)
+            for key, value in row.items()
+            if key != "wall_s" and not key.startswith("profile/")
+        }
+        for row in rows
+    ]
+
+
+def test_presets_resolve_at_both_scales() -> None:
+    paper = resolve("individual", "paper")
+    assert paper.trainer.n_blocks == 5 and paper.trainer.worlds == 24
+    assert paper.trainer.sac.batch_size == 24 * 256 and paper.trainer.planner == "graph"
+    authors = resolve("individual-authors-code", "paper")
+    assert authors.trainer.planner == "direct" and authors.trainer.rollout_length == 200
+    assert authors.trainer.network.kind == "relation" and authors.trainer.sac.gamma == 0.98
+    tiny = resolve("individual-authors-code", "tiny")
+    assert tiny.trainer.n_blocks == 2 and tiny.trainer.sac.gamma == 0.98 and tiny.trainer.network.hidden == 64
+
+
+def test_bad_trainer_key_fails_before_running() -> None:
+    with pytest.raises(ConfigError, match="rollout_lenght"):
+        resolve("individual", "tiny", ["trainer.rollout_lenght=3"])
+    with pytest.raises(ConfigError, match="planner"):
+        resolve("individual", "tiny", ["trainer.planner=teleport"])
+
+
+@pytest.mark.parametrize("preset", ["individual", "individual-authors-code"])
+def test_resumed_run_equals_uninterrupted_run(preset: str, tmp_path: Path) -> None:
+    """2 epochs in one go == 1 epoch + resume + 1 epoch (every column but timing), so checkpoints hold the
+    whole state (weights, optimisers, normaliser, replay, goal memory, graph, worlds, RNGs)."""
+    whole = run(_config(preset, 2), tmp_path / "whole", progress=False)
+    assert whole.finished
+    split_dir = tmp_path / "split"
+    run(_config(preset, 1), split_dir, progress=False)
+    resumed = run(resume_config(split_dir, epochs=2), split_dir, resume=True, progress=False)
+    assert resumed.finished
+    rows_whole = read_metrics(whole.paths.metrics)
+    rows_split = read_metrics(split_dir / "metrics.csv")
+    assert [row["epoch"] for row in rows_split] == [0, 1, 2]
+    assert _comparable(rows_split) == _comparable(rows_whole)
+    last = rows_whole[-1]
+    for column in ("episodes", "env_steps", "updates", "global_sr", "known_goals", "graph_edges", "sr/C1"):
+        assert column in last
+    for phase in ("physics", "inference", "updates", "bookkeeping"):
+        assert last[f"profile/{phase}"] >= 0.0
+    assert last["updates"] % 3 == 0 and last["updates"] >= 2 * 2 * 3  # 3 per cycle, warm-up cycles too
+    assert last["episodes"] >= 2 * 2 * 2  # at least one episode per world and cycle (warm-up included)
+
+
+def test_same_seed_same_metrics_other_seed_differs(tmp_path: Path) -> None:
+    a = read_metrics(run(_config("individual", 1), tmp_path / "a", progress=False).paths.metrics)
+    b = read_metrics(run(_config("individual", 1), tmp_path / "b", progress=False).paths.metrics)
+    assert _comparable(a) == _comparable(b)
+    other = resolve("individual", "tiny", SMALL, seed=4, epochs=1)
+    c = read_metrics(run(other, tmp_path / "c", progress=False).paths.metrics)
+    assert _comparable(c) != _comparable(a)
+
+
+def test_eval_options_and_oracle_coverage(tmp_path: Path) -> None:
+    result = run(_config("individual", 1, ("checkpoint_every=1",)), tmp_path / "run", progress=False)
+    periodic = evaluate_run(result.paths.root, checkpoint="epoch_1")  # no replay in periodic checkpoints
+    assert periodic["epoch"] == 1 and "global_sr" in periodic["metrics"]
+    oracle = evaluate_run(result.paths.root, {"goals": "oracle"})["metrics"]
+    assert oracle["oracle/size"] == 4  # the 2-block oracle space
+    assert 0 <= oracle["oracle/known"] <= oracle["known_goals"]
+    assert oracle["oracle/coverage"] == pytest.approx(oracle["oracle/known"] / 4)
+    assert (tmp_path / "run" / "evals").is_dir()
+    with pytest.raises(ValueError, match="goals must be one of"):
+        evaluate_run(result.paths.root, {"goals": "everything"})
+    with pytest.raises(ValueError, match="unknown evaluation option"):
+        evaluate_run(result.paths.root, {"steps": 3})
+
+
+def test_goal_memory_holds_only_stable_reached_configurations(tmp_path: Path) -> None:
+    """Every known goal is a valid resting configuration, and the graph's nodes include them."""
+    import torch
+
+    from hme.semantics.configuration import pack_configurations, valid_configurations
+
+    result = run(_config("individual", 1), tmp_path / "run", progress=False)
+    state = torch.load(result.paths.latest, weights_only=False)["trainer"]
+    goals = np.asarray(state["memory"]["goals"])
+    assert goals.shape[0] >= 1
+    assert valid_configurations(goals).all()
+    nodes = set(state["graph"]["nodes"])
+    assert set(pack_configurations(goals).tolist()) <= nodes
+    replay = state["replay"]
+    assert replay["achieved"].dtype == np.int8 and replay["obs"].dtype == np.float32
+
+
+def test_physics_threads_do_not_change_results(tmp_path: Path) -> None:
+    """The 2-core option the trainer uses (physics on 2 threads, sequential learner) stays deterministic."""
+    one = run(_config("individual", 1, ("trainer.physics_threads=1",)), tmp_path / "one", progress=False)
+    two = run(_config("individual", 1, ("trainer.physics_threads=2",)), tmp_path / "two", progress=False)
+    assert _comparable(read_metrics(one.paths.metrics)) == _comparable(read_metrics(two.paths.metrics))
+
+
+def test_api_loads_acts_evaluates_and_renders(tmp_path: Path) -> None:
+    from hme.api import load_run, render_run
+    from hme.envs.render import RenderingUnavailableError
+
+    result = run(_config("individual", 1), tmp_path / "run", progress=False)
+    with load_run(result.paths.root) as agent:
+        assert agent.epoch == 1
+        obs = np.zeros((3, 40), dtype=np.float32)
+        goals = -np.ones((3, 5), dtype=np.float32)
+        actions = agent.act(obs, goals, goals)
+        assert actions.shape == (3, 4) and np.all(np.abs(actions) <= 1)
+        np.testing.assert_array_equal(actions, agent.act(obs, goals, goals))  # deterministic by default
+        assert set(agent.evaluate()) >= {"global_sr", "sr/C1", "sr/S2", "known_goals"}
+    try:
+        video = render_run(result.paths.root, tmp_path / "agent.gif", width=64, height=64)
+    except RenderingUnavailableError as exc:
+        pytest.skip(f"no headless OpenGL: {exc}")
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(video)
+    # one goal per 2-block class (C1, S2), at least one 12-step rollout each, one frame per step
+    assert len(frames) >= 2 * 12 and len(frames) % 12 == 0
+    assert frames[0].shape[:2] == (64, 64)
+
+
+def test_episode_runner_follows_paths_and_stops_at_the_first_failure() -> None:
+    """Worlds pursue the planned path's first sub-goal; a failed sub-goal ends the episode, so with a still
+    arm (blocks never move) every rollout of a far-apart start aims at the path's first step, never beyond."""
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.envs.vector import FetchManipulateVectorEnv
+    from hme.semantics.configuration import pack_configurations
+    from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile
+
+    far, close, stack = (
+        np.array(c, dtype=np.int8) for c in ([-1, -1, -1, 1, 1], [1, -1, -1, 1, 1], [1, 1, -1, -1, 1])
+    )
+    far_key, close_key, stack_key = pack_configurations(np.stack([far, close, stack])).tolist()
+    graph = SemanticGraph()
+    graph.add_nodes([far_key, close_key, stack_key])
+    graph.add_edges([far_key, close_key], [close_key, stack_key])
+    memory = GoalMemory(5)
+    memory.add_reached([stack_key], stack[None])
+    env = FetchManipulateVectorEnv(6, n_blocks=2, num_threads=1)
+    still = lambda obs, achieved, goal: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
+    for mode, first_subgoal in (("graph", close_key), ("direct", stack_key)):
+        runner = EpisodeRunner(env, 10, 5, PlannerSettings(mode, 0.0, 5, 10), "always")
+        batches: list = []
+        counts = runner.collect(3, still, memory, graph, np.random.default_rng(0), batches.append, Profile())
+        seen = [batch.codes() for batch in batches]
+        assert counts.rollouts == 18 and counts.env_steps == 180
+        assert counts.episodes == 18  # every rollout fails, so every rollout starts an episode
+        for starts, goals, ends in seen:
+            np.testing.assert_array_equal(starts, ends)  # the arm is still: nothing moves
+            expected = np.where(starts == far_key, first_subgoal, stack_key)
+            np.testing.assert_array_equal(goals, expected)
+    env.close()

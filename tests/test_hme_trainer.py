@@ -1,0 +1,238 @@
+"""HME in the Fetch trainer: social episodes, internalization, active queries, presets, resume, report.
+
+Tiny but real runs (2 blocks, 2 worlds, short rollouts; MuJoCo worlds, torch networks, run directories), with
+the small settings of the individual trainer's tests.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hme.experiments.presets import resolve
+from hme.train.run_dir import read_metrics
+from hme.train.runner import resume_config, run
+
+SMALL = [
+    "trainer.worlds=2",
+    "trainer.rollout_length=12",
+    "trainer.stability_window=5",
+    "trainer.rollouts_per_world=3",
+    "trainer.cycles_per_epoch=2",
+    "trainer.updates_per_cycle=3",
+    "trainer.warmup_episodes=4",
+    "trainer.eval_goals_per_class=2",
+    "trainer.eval_direct_steps=12",
+    "trainer.max_path_nodes=3",
+    "trainer.network.hidden=16",
+    "trainer.sac.batch_size=32",
+    "trainer.replay.capacity_transitions=2400",
+    "trainer.queries.window_episodes=6",
+    "trainer.competence.hidden=16",
+]
+
+HME_PRESETS = [
+    "hme-20",
+    "hme-50",
+    "hme-100",
+    "hme-200",
+    "social",
+    "individual",
+    "hme-50-no-internalization",
+    "hme-50-beyond-only",
+    "hme-fixed-10",
+    "hme-50-authors-code",
+    "acl-lp",
+    "go-explore-uniform",
+    "go-explore-novelty",
+    "go-explore-lp",
+    "go-explore-social",
+]
+
+
+def _config(preset: str, epochs: int, extra: tuple[str, ...] = (), seed: int = 3):
+    return resolve(preset, "tiny", [*SMALL, *extra], seed=seed, epochs=epochs)
+
+
+def _last(root: Path) -> dict[str, float]:
+    return read_metrics(root / "metrics.csv")[-1]
+
+
+def _comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    return [
+        {
+            key: ("nan" if isinstance(value, float) and math.isnan(value) else value)
+            for key, value in row.items()
+            if key != "wall_s" and not key.startswith("profile/")
+        }
+        for row in rows
+    ]
+
+
+@pytest.mark.parametrize("scale", ["tiny", "paper"])
+def test_presets_resolve_at_both_scales(scale: str) -> None:
+    blocks = 2 if scale == "tiny" else 5
+    configs = {name: resolve(name, scale).trainer for name in HME_PRESETS}
+    assert all(t.n_blocks == blocks for t in configs.values())
+    for beta in (20, 50, 100, 200):
+        q = configs[f"hme-{beta}"].queries
+        assert q.mode == "active" and q.beta == beta
+        assert configs[f"hme-{beta}"].social.goal_space == "minimal"
+    assert configs["social"].queries.beta == 0 and configs["social"].social.goal_space == "oracle"
+    assert math.isinf(configs["individual"].queries.beta)
+    assert configs["hme-50-no-internalization"].social.internalization is False
+    assert configs["hme-50-beyond-only"].social.beyond_only is True
+    fixed = configs["hme-fixed-10"].queries
+    assert fixed.mode == "fixed" and fixed.fixed_probability == pytest.approx(0.1)
+    authors = configs["hme-50-authors-code"]
+    assert authors.competence.target == "reward" and authors.social.frontier == "all_reached"
+    assert authors.planner == "direct" and authors.queries.beta == 50
+    assert configs["hme-50"].queries.window_episodes == (100 if scale == "tiny" else 6000)
+    for name in ("acl-lp", "go-explore-uniform", "go-explore-lp"):  # baselines never ask
+        assert math.isinf(configs[name].queries.beta) and configs[name].queries.mode == "active"
+    assert configs["acl-lp"].goals.kind == "acl-lp" and configs["acl-lp"].goals.needs_lp
+    for stone in ("uniform", "novelty", "lp", "social"):
+        goals = configs[f"go-explore-{stone}"].goals
+        assert goals.kind == "go-explore" and goals.stepping_stone == stone
+        assert goals.go_explore_probability == 0.8
+
+
+def test_bad_fixed_percent_and_unknown_social_key_fail() -> None:
+    from hme.experiments.config import ConfigError
+
+    with pytest.raises((ValueError, ConfigError), match="percent"):
+        resolve("hme-fixed-150", "tiny")
+    with pytest.raises(ConfigError, match="internalisation"):
+        resolve("hme-50", "tiny", ["trainer.social.internalisation=false"])
+
+
+def test_individual_runs_no_social_episode(tmp_path: Path) -> None:
+    last = _last(run(_config("individual", 1), tmp_path / "run", progress=False).paths.root)
+    assert last["social_fraction"] == 0.0 and last["social_episodes"] == 0
+    assert last["frontier_proposals"] == 0 and last["beyond_proposals"] == 0
+    assert last["internalized_goals"] == 0 and last["query_proba"] == 0.0
+    assert last["stepping_stones"] >= 1  # the partner still watches: Figure 2b for the individual agent
+    assert "aux/competence" not in last  # beta = inf needs no competence estimator
+
+
+def test_social_makes_every_post_warmup_episode_social(tmp_path: Path) -> None:
+    rows = read_metrics(run(_config("social", 2), tmp_path / "run", progress=False).paths.metrics)
+    for row in rows[1:]:
+        assert row["stepping_stones"] >= 1  # the precondition held until the end (stones never come back)
+        assert row["warmup_episodes"] >= 4
+        assert row["social_episodes"] == row["episodes"] - row["warmup_episodes"] > 0
+        assert row["social_fraction"] == pytest.approx(row["social_episodes"] / row["episodes"])
+        assert row["query_proba"] == 1.0
+        assert row["frontier_proposals"] == row["social_episodes"]  # one frontier goal per social episode
+        assert row["beyond_proposals"] + row["consolidation_proposals"] >= 1
+
+
+def _social_episodes(internalization: bool):
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.learning_progress import ActiveQueryConfig, QueryProbability
+    from hme.semantics.configuration import Configuration, pack_configurations
+    from hme.train.fetch_social import FRONTIER, SocialConfig, SocialEpisodes
+
+    memory = GoalMemory(Configuration.coplanar(2).to_array().size, np.int8)
+    social = SocialEpisodes(
+        2,
+        SocialConfig(goal_space="oracle", internalization=internalization),
+        QueryProbability(ActiveQueryConfig(beta=0.0)),
+        memory,
+        seed=0,
+    )
+    start = Configuration.coplanar(2).to_array()[None]
+    memory.add_reached(pack_configurations(start).tolist(), start)
+    social.observe(start)
+    social.allowed = True
+    [(phase, frontier)] = social.start(1, episodes_so_far=10)
+    assert phase == FRONTIER and frontier == int(pack_configurations(start)[0])
+    beyond = social.beyond(start[0])
+    assert beyond is not None and beyond != frontier
+    return memory, frontier, beyond
+
+
+def test_internalization_adds_both_goals_and_the_ablation_does_not() -> None:
+    memory, frontier, beyond = _social_episodes(internalization=True)
+    assert frontier in memory and beyond in memory
+    assert memory.n_told == 2 and memory.n_internalized == 1  # the frontier was known already (reached)
+    ablation, frontier, beyond = _social_episodes(internalization=False)
+    assert frontier in ablation and beyond not in ablation and ablation.n_told == 0
+
+
+def test_internalization_in_runs(tmp_path: Path) -> None:
+    on = _last(run(_config("hme-fixed-100", 1), tmp_path / "on", progress=False).paths.root)
+    off_config = _config("hme-fixed-100", 1, ("trainer.social.internalization=false",))
+    off = _last(run(off_config, tmp_path / "off", progress=False).paths.root)
+    assert on["frontier_proposals"] > 0 and off["frontier_proposals"] > 0
+    assert on["internalized_goals"] >= 1 and on["known_goals"] >= on["internalized_goals"]
+    assert off["internalized_goals"] == 0
+
+
+@pytest.mark.parametrize("preset", ["hme-50", "go-explore-lp"])
+def test_resume_with_social_episodes_and_active_queries(preset: str, tmp_path: Path) -> None:
+    """2 epochs in one go == 1 epoch + resume + 1 epoch, with the competence net, the LP tracker, the
+    partner and the decision generator in the checkpoint."""
+    whole = run(_config(preset, 2), tmp_path / "whole", progress=False)
+    split_dir = tmp_path / "split"
+    run(_config(preset, 1), split_dir, progress=False)
+    run(resume_config(split_dir, epochs=2), split_dir, resume=True, progress=False)
+    rows_whole = read_metrics(whole.paths.metrics)
+    assert _comparable(read_metrics(split_dir / "metrics.csv")) == _comparable(rows_whole)
+    last = rows_whole[-1]
+    if preset == "go-explore-lp":
+        assert last["explore_rollouts"] >= 1 and last["aux/competence"] > 0
+        return
+    assert last["social_episodes"] >= 1 and last["lp/goals"] >= 1 and last["aux/competence"] > 0
+    assert 0.0 < last["query_proba"] < 1.0
+    for column in ("discovered/S2", "ended/C1", "proposed/C1", "stepping_stones", "internalized_goals"):
+        assert column in last
+
+
+def test_report_table2_matches_the_runs(tmp_path: Path) -> None:
+    from hme.experiments.report import write_report
+
+    root = tmp_path / "sweep"
+    for preset in ("social", "individual", "hme-fixed-50"):
+        run(_config(preset, 1, seed=0), root / preset / "seed0", progress=False)
+    report = write_report(root, reference="individual")
+    table = json.loads((report.parent / "table2.json").read_text())
+    for preset in ("social", "individual", "hme-fixed-50"):
+        expected = _last(root / preset / "seed0")["social_fraction"]
+        assert table["rows"]["social_fraction"][preset]["values"] == pytest.approx([expected])
+    assert table["rows"]["social_fraction"]["social"]["values"][0] > 0.0
+    assert table["rows"]["social_fraction"]["individual"]["values"] == [0.0]
+    assert "% social episodes" in report.read_text()
+
+
+def test_explore_act_is_random_only_for_exploring_worlds() -> None:
+    from hme.train.fetch_episodes import explore_act
+
+    def policy(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return np.full((obs.shape[0], 4), 0.25, dtype=np.float32)
+
+    mask = np.array([False, True, False, True])
+    act = explore_act(policy, mask, np.random.default_rng(0))
+    first = act(np.zeros((4, 3)), np.zeros((4, 2)), np.zeros((4, 2)))
+    second = act(np.zeros((4, 3)), np.zeros((4, 2)), np.zeros((4, 2)))
+    assert (first[~mask] == 0.25).all()
+    assert (np.abs(first[mask]) <= 1.0).all() and not np.allclose(first[mask], 0.25)
+    assert not np.allclose(first[mask], second[mask])  # fresh noise at every step
+
+
+@pytest.mark.parametrize("preset", ["go-explore-uniform", "go-explore-social"])
+def test_go_explore_explores_after_the_stepping_stone(preset: str, tmp_path: Path) -> None:
+    last = _last(run(_config(preset, 1), tmp_path / "run", progress=False).paths.root)
+    assert last["go_explore_episodes"] >= 1 and last["explore_rollouts"] >= 1
+    assert last["explore_rollouts"] <= last["go_explore_episodes"]
+    assert last["social_fraction"] == 0.0 and last["internalized_goals"] == 0
+
+
+def test_acl_lp_trains_the_competence_net_and_never_asks(tmp_path: Path) -> None:
+    last = _last(run(_config("acl-lp", 2), tmp_path / "run", progress=False).paths.root)
+    assert last["aux/competence"] > 0 and last["lp/goals"] >= 1
+    assert last["query_proba"] == 0.0 and last["social_fraction"] == 0.0
