@@ -3,7 +3,7 @@
 HME (paper §4.2-4.3, Table 2): ``hme-20`` .. ``hme-200`` (active queries with that beta), ``social``
 (beta = 0, oracle goal space), ``hme-50-no-internalization``, ``hme-50-beyond-only``, the family
 ``hme-fixed-<percent>`` (constant query probability) and ``hme-50-authors-code``; the non-social baselines
-``acl-lp`` and ``go-explore-{uniform,novelty,lp,social}`` (§4.2).
+``acl-lp``, ``acl-vds`` and ``go-explore-{uniform,novelty,lp,social}`` (§4.2).
 
 Each preset is a function of the scale. ``paper``: 5 blocks, the paper's networks and budget; ``tiny``:
 2 blocks, small networks, a few minutes on 2 cores (tests, demos, quick comparisons). Every difference
@@ -176,6 +176,12 @@ def acl_lp(scale: Scale) -> dict[str, Any]:
     return _with_social(individual(scale), scale, goals={"kind": "acl-lp"})
 
 
+def acl_vds(scale: Scale) -> dict[str, Any]:
+    """ACL-VDS: individual episodes towards a goal drawn by softmax over the disagreement of 3 Q-networks
+    on 1 000 uniform known goals."""
+    return _with_social(individual(scale), scale, goals={"kind": "acl-vds"})
+
+
 def go_explore(scale: Scale, stone: str) -> dict[str, Any]:
     """Go-Explore: with probability 0.8 reach a stepping stone, then one rollout of random actions."""
     return _with_social(individual(scale), scale, goals={"kind": "go-explore", "stepping_stone": stone})
@@ -216,6 +222,9 @@ def _register_hme() -> None:
         "HME-50 as in the authors' released code (relation networks, reward regressor, direct goals).",
     )
     register_preset("acl-lp", "fetch", acl_lp, "ACL baseline: goals of highest |learning progress|.")
+    register_preset(
+        "acl-vds", "fetch", acl_vds, "ACL baseline: goals sampled by the value disagreement of 3 Q-networks."
+    )
     for stone in GO_EXPLORE_STONES:
         register_preset(
             f"go-explore-{stone}",

@@ -10,6 +10,8 @@ One update, top to bottom: the critic target under no_grad (``r + gamma (min Q'(
 no terminal mask: rollouts have a fixed horizon), the twin-critic MSE step, the actor step (critic frozen),
 the alpha step when auto-tuned, the auxiliary modules' steps, and the Polyak update of the target critics
 every ``target_update_interval`` updates (``target <- polyak * target + (1 - polyak) * online``).
+An auxiliary may also receive the update's :class:`NextPolicy` (the actions the actor drew at s' for the
+critic target), e.g. to train a Q-ensemble by TD on the same policy (``acl-vds``).
 """
 
 from __future__ import annotations
@@ -48,18 +50,34 @@ class TensorBatch(NamedTuple):
     final_achieved: torch.Tensor
 
 
+class NextPolicy(NamedTuple):
+    """What one update's critic target drew from the actor at s' (no gradient), for TD-trained auxiliaries."""
+
+    action: torch.Tensor
+    """(B, action_dim) a' ~ pi(. | s', g), the action of the critic target."""
+    entropy: torch.Tensor
+    """(B,) the soft term -alpha log pi(a' | s', g) of the target (zeros when alpha = 0)."""
+    gamma: float
+    """The discount of the agent."""
+
+
 @dataclass
 class AuxiliaryLoss:
     """An extra network trained in every SAC update on the same batch (e.g. the competence estimator).
 
-    ``loss(module, batch)`` returns a scalar tensor; the agent owns an Adam optimiser for ``module`` and
-    checkpoints both. The metric ``aux/<name>`` reports the loss.
+    ``loss(module, batch)`` returns a scalar tensor (``loss(module, batch, next_policy)`` with
+    ``needs_next_policy``); the agent owns an Adam optimiser for ``module`` and checkpoints both (the
+    module's buffers and frozen parameters included). ``after_step(module)``, if given, runs after every
+    optimiser step (e.g. the Polyak step of the module's own targets). The metric ``aux/<name>`` reports
+    the loss.
     """
 
     name: str
     module: nn.Module
-    loss: Callable[[nn.Module, TensorBatch], torch.Tensor]
+    loss: Callable[..., torch.Tensor]
     lr: float = 1e-3
+    needs_next_policy: bool = False
+    after_step: Callable[[nn.Module], None] | None = None
 
 
 def tanh_gaussian_sample(
@@ -155,6 +173,12 @@ class SACAgent:
             return self._tensor(goal)
         return self._tensor(self.goal_normalizer.normalize(goal))
 
+    def inputs(
+        self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Raw (B, ·) arrays as network inputs: normalised as the agent's networks see them, on the device."""
+        return self._obs(obs), self._goal(achieved), self._goal(goal)
+
     def to_tensors(self, batch: TransitionBatch) -> TensorBatch:
         """Normalise a numpy batch and move it to the device."""
         return TensorBatch(
@@ -194,7 +218,7 @@ class SACAgent:
             raise ValueError(f"deterministic mask must have shape ({obs.shape[0]},), got {mask.shape}")
         if mask.ndim > 1:
             raise ValueError(f"deterministic must be a bool or a (B,) mask, got shape {mask.shape}")
-        mean, log_std = self.actor(self._obs(obs), self._goal(achieved), self._goal(goal))
+        mean, log_std = self.actor(*self.inputs(obs, achieved, goal))
         if mask.ndim == 0 and mask:
             return torch.tanh(mean).cpu().numpy()
         sampled, _ = tanh_gaussian_sample(mean, log_std, self.generator)
@@ -213,7 +237,8 @@ class SACAgent:
             next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
             next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, self.generator)
             q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
-            target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) - alpha * next_log_prob)
+            next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
+            target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
 
         q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
         critic_loss = (q1 - target).pow(2).mean() + (q2 - target).pow(2).mean()
@@ -249,10 +274,12 @@ class SACAgent:
         metrics["alpha"] = self.alpha
 
         for aux, optimizer in zip(self.auxiliaries, self.aux_optimizers, strict=True):
-            loss = aux.loss(aux.module, b)
+            loss = aux.loss(aux.module, b, next_policy) if aux.needs_next_policy else aux.loss(aux.module, b)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
+            if aux.after_step is not None:
+                aux.after_step(aux.module)
             metrics[f"aux/{aux.name}"] = float(loss.detach())
 
         self.updates += 1

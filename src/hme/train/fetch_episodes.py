@@ -335,7 +335,8 @@ class EpisodeRunner:
                 start_keys = pack_configurations(obs["achieved_goal"][rows], check=False).tolist()
                 if social is not None and phase is not None:
                     goal_keys = list(goal_keys)
-                    for i, (kind, key) in enumerate(social.start(rows.size, episodes_so_far)):
+                    start_states = (obs["observation"][rows], obs["achieved_goal"][rows])
+                    for i, (kind, key) in enumerate(social.start(rows.size, episodes_so_far, start_states)):
                         phase[rows[i]] = kind
                         if key is not None:
                             goal_keys[i] = key

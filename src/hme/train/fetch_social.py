@@ -31,8 +31,13 @@ from hme.goals.partner import OTHER_CLASS, SimulatedSocialPartner
 from hme.semantics.configuration import pack_configurations
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.learning_progress import QueryProbability
+
+    EnsembleQ = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+    """``(obs (R, O), achieved (R, D), goals (R, C, D)) -> (E, R, C)`` member Q-values."""
 
 STATE_VERSION = 1
 
@@ -46,9 +51,10 @@ class GoalSourceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    kind: Literal["known", "acl-lp", "go-explore"] = Field(
+    kind: Literal["known", "acl-lp", "acl-vds", "go-explore"] = Field(
         "known",
         description="'known': uniform over known goals (GANGSTR); 'acl-lp': highest |LP| of lp_candidates "
+        "uniform known goals; 'acl-vds': softmax over the Q-ensemble's disagreement on vds_candidates "
         "uniform known goals; 'go-explore': reach a stepping stone, then one rollout of random actions.",
     )
     stepping_stone: Literal["uniform", "novelty", "lp", "social"] = Field(
@@ -60,11 +66,20 @@ class GoalSourceConfig(BaseModel):
     )
     novelty_pool: int = Field(1, ge=1, description="'novelty': uniform among this many least visited goals.")
     lp_candidates: int = Field(50, ge=1, description="Known goals drawn per LP choice (paper: 50).")
+    vds_candidates: int = Field(1000, ge=1, description="Known goals scored per VDS choice (paper: 1 000).")
+    vds_temperature: float = Field(
+        1.0, gt=0.0, allow_inf_nan=False, description="Softmax temperature over the VDS disagreement (std)."
+    )
 
     @property
     def needs_lp(self) -> bool:
         """Whether the source reads learning progress (then the competence estimator is trained)."""
         return self.kind == "acl-lp" or (self.kind == "go-explore" and self.stepping_stone == "lp")
+
+    @property
+    def needs_value_ensemble(self) -> bool:
+        """Whether the source reads the Q-ensemble's disagreement (then the ensemble is trained)."""
+        return self.kind == "acl-vds"
 
 
 class SocialConfig(BaseModel):
@@ -130,6 +145,8 @@ class SocialEpisodes:
         )
         self.allowed = False
         """Set by the trainer: False during the random warm-up."""
+        self.ensemble_q: EnsembleQ | None = None
+        """Set by the trainer for ``acl-vds``: the Q-ensemble's values of candidate goals at start states."""
         self.classes = class_names(n_blocks)
         self.counts = {
             "episodes": 0,
@@ -146,9 +163,13 @@ class SocialEpisodes:
         if final_configurations.shape[0]:
             self.partner.observe(final_configurations)
 
-    def start(self, n: int, episodes_so_far: int) -> list[tuple[int, Hashable | None]]:
+    def start(
+        self, n: int, episodes_so_far: int, start_states: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> list[tuple[int, Hashable | None]]:
         """Phase and (social) goal key of each of ``n`` starting episodes; (INDIVIDUAL, None) keeps the
-        individual goal. The n uniforms are drawn whether social episodes are allowed or not."""
+        individual goal. The n uniforms are drawn whether social episodes are allowed or not.
+        ``start_states``: the (n, O) observations and (n, D) configurations the episodes start from
+        (``acl-vds`` scores its candidate goals there)."""
         self.counts["episodes"] += n
         allowed = (
             self.allowed
@@ -164,10 +185,15 @@ class SocialEpisodes:
                 continue
             self.counts["social_episodes"] += 1
             out.append((BEYOND if self.config.beyond_only else FRONTIER, goal))
-        return self._baseline_goals(out)
+        return self._baseline_goals(out, start_states)
 
-    def _baseline_goals(self, chosen: list[tuple[int, Hashable | None]]) -> list[tuple[int, Hashable | None]]:
-        """The ACL-LP goal, or Go-Explore's stepping stone, of the individual episodes among ``chosen``."""
+    def _baseline_goals(
+        self,
+        chosen: list[tuple[int, Hashable | None]],
+        start_states: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> list[tuple[int, Hashable | None]]:
+        """The ACL-LP or ACL-VDS goal, or Go-Explore's stepping stone, of the individual episodes among
+        ``chosen``."""
         from hme.agent.goal_selection import select_lp_goals, select_stepping_stones
 
         source = self.goals
@@ -180,6 +206,10 @@ class SocialEpisodes:
             assert goal_lp is not None
             indices = select_lp_goals(goal_lp, len(rows), self.rng, source.lp_candidates)
             for row, key in zip(rows, self.memory.batch(indices).keys, strict=True):
+                chosen[row] = (INDIVIDUAL, key)
+            return chosen
+        if source.kind == "acl-vds":
+            for row, key in zip(rows, self._vds_goals(rows, start_states), strict=True):
                 chosen[row] = (INDIVIDUAL, key)
             return chosen
         rows = [
@@ -202,6 +232,29 @@ class SocialEpisodes:
                 chosen[row] = (STEPPING_STONE, key)
                 self.counts["go_explore_episodes"] += 1
         return chosen
+
+    def _vds_goals(
+        self, rows: list[int], start_states: tuple[np.ndarray, np.ndarray] | None
+    ) -> list[Hashable]:
+        """One VDS goal key per row: ``vds_candidates`` uniform known goals scored by the ensemble at the
+        row's start state (one batched call for all rows), drawn by :func:`select_vds_goals`."""
+        from hme.agent.goal_selection import select_vds_goals, uniform_candidates
+
+        if self.ensemble_q is None or start_states is None:
+            raise ValueError("acl-vds goals need the Q-ensemble (ensemble_q) and the episodes' start states")
+        obs, achieved = (np.asarray(x)[rows] for x in start_states)
+        candidates = uniform_candidates(len(self.memory), (len(rows), self.goals.vds_candidates), self.rng)
+        q_values = np.asarray(self.ensemble_q(obs, achieved, self.memory.goals[candidates]))
+        if q_values.shape[1:] != candidates.shape:
+            raise ValueError(f"ensemble_q must return (E, {len(rows)}, C) values, got {q_values.shape}")
+        picks = np.array(
+            [
+                select_vds_goals(world_candidates, q_values[:, i], 1, self.rng, self.goals.vds_temperature)[0]
+                for i, world_candidates in enumerate(candidates)
+            ],
+            dtype=np.int64,
+        )
+        return list(self.memory.batch(picks).keys)
 
     def _first_goal(self) -> Hashable | None:
         if not self.config.beyond_only:

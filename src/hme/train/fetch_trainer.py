@@ -12,8 +12,8 @@ One learner process (``torch.set_num_threads(1)`` on the CPU). Epoch = ``cycles_
 
 HME (paper §3.2-3.3, Algorithm 2) is wired in through :class:`hme.train.fetch_social.SocialEpisodes`:
 episodes may be social (sections ``queries``, ``competence``, ``social``), or follow a baseline's goal
-source (``goals``: ACL-LP, Go-Explore); docs/hme_protocol.md, "Wiring". With the defaults (beta = inf,
-known goals) the agent never asks and runs exactly as the individual agent.
+source (``goals``: ACL-LP, ACL-VDS, Go-Explore); docs/hme_protocol.md, "Wiring". With the defaults
+(beta = inf, known goals) the agent never asks and runs exactly as the individual agent.
 
 Before the first cycle, ``warmup_episodes`` episodes are collected with uniformly random actions (paper
 §A.6: 10 000; the authors' code has no random phase, its 6 "free-play" epochs are ordinary individual
@@ -167,6 +167,7 @@ class FetchTrainer:
         from hme.agent.goal_memory import GoalMemory
         from hme.agent.learning_progress import QueryProbability
         from hme.agent.semantic_graph import SemanticGraph
+        from hme.agent.value_disagreement import build_q_ensemble, candidate_q_values, vds_auxiliary
         from hme.envs.fetch_core import ACTION_DIM, observation_dim
         from hme.rl.her import MultiCriteriaRelabeler
         from hme.rl.networks import build_actor_critic
@@ -198,6 +199,18 @@ class FetchTrainer:
         if self.queries.needs_competence or s.goals.needs_lp:
             self.competence = CompetenceEstimator(s.n_blocks, s.competence, seed=config.seed + 104729)
             auxiliaries.append(competence_auxiliary(self.competence))
+        ensemble = None
+        if s.goals.needs_value_ensemble:  # acl-vds: 3 TD-trained Q-networks (hme.agent.value_disagreement)
+            ensemble = build_q_ensemble(
+                s.network,
+                obs_dim=obs_dim,
+                goal_dim=dim,
+                action_dim=ACTION_DIM,
+                seed=config.seed + 15485863,
+                polyak=sac.polyak,
+                target_update_interval=sac.target_update_interval,
+            )
+            auxiliaries.append(vds_auxiliary(ensemble, lr=sac.lr_critic))
         self._query_start = start_configuration(s.n_blocks)
         self.agent = SACAgent(networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919)
         self.replay = RolloutReplay(
@@ -206,6 +219,8 @@ class FetchTrainer:
         self.sampler = MultiCriteriaRelabeler(s.n_blocks, s.her.strategy, s.her.k, s.her.reward)
         self.memory = GoalMemory(dim, np.int8)
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
+        if ensemble is not None:
+            self.social.ensemble_q = partial(candidate_q_values, self.agent, ensemble)
         self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
         self.runner = EpisodeRunner(
