@@ -50,6 +50,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from hme.envs.maze_layouts import MAZE_NAMES, NO_CELL, MazeLayout, get_layout
+from hme.envs.seeding import per_env_seeds
 
 # --- constants (with where they come from) --------------------------------------------------------------
 
@@ -865,15 +866,7 @@ class PointMazeVectorEnv(VectorEnv):
         return self._sim.positions
 
     def _seeds(self, seed: int | Sequence[int] | np.ndarray | None) -> list[int] | None:
-        if seed is None:
-            return None
-        if isinstance(seed, Sequence | np.ndarray):
-            if len(seed) != self.num_envs:
-                raise ValueError(f"seed must be an int or {self.num_envs} ints, got {len(seed)} seeds")
-            return [int(s) for s in seed]
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-            raise ValueError(f"seed must be an int, a sequence of ints or None, got {seed!r}")
-        return [int(seed) + k for k in range(self.num_envs)]
+        return per_env_seeds(seed, self.num_envs)
 
     @property
     def cells(self) -> np.ndarray:

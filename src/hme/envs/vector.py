@@ -28,6 +28,7 @@ from hme.envs import fetch_core as core
 from hme.envs.fetch_manipulate import ObsDict, action_space, observation_space
 from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene
 from hme.envs.render import OffscreenRenderer, check_render_mode, viewer_camera
+from hme.envs.seeding import per_env_seeds
 from hme.semantics.layout import Layout, check_n_blocks, layout
 
 RESET_OPTIONS = ("reset_mask", "goals")
@@ -231,15 +232,7 @@ class FetchManipulateVectorEnv(VectorEnv):
         return array
 
     def _seeds(self, seed: int | Sequence[int] | np.ndarray | None) -> list[int] | None:
-        if seed is None:
-            return None
-        if isinstance(seed, Sequence | np.ndarray):
-            if len(seed) != self.num_envs:
-                raise ValueError(f"seed must be an int or {self.num_envs} ints, got {len(seed)} seeds")
-            return [int(s) for s in seed]
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-            raise ValueError(f"seed must be an int, a sequence of ints or None, got {seed!r}")
-        return [int(seed) + k for k in range(self.num_envs)]
+        return per_env_seeds(seed, self.num_envs)
 
     def _goal_rows(self, goals: object, rows: np.ndarray, name: str) -> np.ndarray:
         array = np.asarray(goals)
