@@ -12,26 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fetch_settings import SMALL_FETCH
 from hme.experiments.config import ConfigError
 from hme.experiments.presets import resolve
 from hme.train.run_dir import read_metrics
 from hme.train.runner import evaluate_run, resume_config, run
 
-SMALL = [
-    "trainer.worlds=2",
-    "trainer.rollout_length=12",
-    "trainer.stability_window=5",
-    "trainer.rollouts_per_world=3",
-    "trainer.cycles_per_epoch=2",
-    "trainer.updates_per_cycle=3",
-    "trainer.warmup_episodes=4",
-    "trainer.eval_goals_per_class=2",
-    "trainer.eval_direct_steps=12",
-    "trainer.max_path_nodes=3",
-    "trainer.network.hidden=16",
-    "trainer.sac.batch_size=32",
-    "trainer.replay.capacity_transitions=2400",
-]
+SMALL = SMALL_FETCH
 
 
 def _config(preset: str, epochs: int, extra: tuple[str, ...] = ()):

@@ -1,0 +1,25 @@
+"""Overrides that shrink a Fetch preset to a few seconds, shared by the Fetch trainer tests."""
+
+SMALL_FETCH = [
+    "trainer.worlds=2",
+    "trainer.rollout_length=12",
+    "trainer.stability_window=5",
+    "trainer.rollouts_per_world=3",
+    "trainer.cycles_per_epoch=2",
+    "trainer.updates_per_cycle=3",
+    "trainer.warmup_episodes=4",
+    "trainer.eval_goals_per_class=2",
+    "trainer.eval_direct_steps=12",
+    "trainer.max_path_nodes=3",
+    "trainer.network.hidden=16",
+    "trainer.sac.batch_size=32",
+    "trainer.replay.capacity_transitions=2400",
+]
+"""Every Fetch preset accepts these (trainer, network, SAC and replay sizes)."""
+
+SMALL_HME = [
+    *SMALL_FETCH,
+    "trainer.queries.window_episodes=6",
+    "trainer.competence.hidden=16",
+]
+"""SMALL_FETCH plus the active-query settings of the HME presets."""
