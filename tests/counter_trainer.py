@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hme.experiments.config import RunConfig
 from hme.experiments.presets import register_preset, register_preset_family
-from hme.train.trainer import TrainerContext, register_trainer
+from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
 
 
 class LearnerConfig(BaseModel):
@@ -54,6 +54,7 @@ class CounterTrainer:
     def __init__(self, config: RunConfig, context: TrainerContext) -> None:
         self.settings: CounterConfig = config.trainer  # type: ignore[assignment]
         self.logger = context.logger
+        self.seed = config.seed
         self.rng = np.random.default_rng(config.seed)
         self.means = self.rng.uniform(0.05, 0.95, size=self.settings.arms)
         self.values = np.zeros(self.settings.arms)
@@ -93,14 +94,14 @@ class CounterTrainer:
         return metrics
 
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
-        options = dict(options or {})
+        rng, options = evaluation_rng(self.seed, options)
         goals = options.pop("goals", "greedy")
         if options:
             raise ValueError(f"unknown evaluation option(s) {', '.join(options)}; expected: goals")
         if goals not in ("greedy", "all"):
             raise ValueError(f"goals must be 'greedy' or 'all', got {goals!r}")
         greedy = int(np.argmax(self.values))
-        rewards = self.rng.random(self.settings.eval_pulls) < self.means[greedy]
+        rewards = rng.random(self.settings.eval_pulls) < self.means[greedy]
         metrics: dict[str, float] = {
             "global_sr": float(rewards.mean()),
             "known_goals": int(np.count_nonzero(self.pulls)),

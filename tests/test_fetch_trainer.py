@@ -102,6 +102,30 @@ def test_eval_options_and_oracle_coverage(tmp_path: Path) -> None:
         evaluate_run(result.paths.root, {"steps": 3})
 
 
+def _evaluation_columns(metrics: dict[str, float]) -> dict[str, object]:
+    return _comparable([{k: v for k, v in metrics.items() if not k.startswith("profile/")}])[0]
+
+
+def test_hme_eval_reproduces_the_runs_own_rows(tmp_path: Path) -> None:
+    """``evaluate_run`` of the epoch-k checkpoint gives the epoch-k row (the same starts and goals); a seed
+    draws other ones, reproducibly."""
+    result = run(_config("individual", 2, ("checkpoint_every=1",)), tmp_path / "run", progress=False)
+    rows = read_metrics(result.paths.metrics)
+    for checkpoint, epoch in (("epoch_1", 1), ("latest", 2)):
+        evaluation = evaluate_run(result.paths.root, checkpoint=checkpoint)
+        assert evaluation["epoch"] == epoch
+        metrics = _evaluation_columns(evaluation["metrics"])
+        row = _comparable([rows[epoch]])[0]
+        assert metrics == {key: row[key] for key in metrics}, f"{checkpoint} differs from row {epoch}"
+    fresh = evaluate_run(result.paths.root, seed=5)
+    assert fresh["options"] == {"seed": 5}
+    assert _evaluation_columns(fresh["metrics"]) == _evaluation_columns(
+        evaluate_run(result.paths.root, seed=5)["metrics"]
+    )
+    with pytest.raises(ValueError, match="set from the checkpoint"):
+        evaluate_run(result.paths.root, {"epoch": 1})
+
+
 def test_goal_memory_holds_only_stable_reached_configurations(tmp_path: Path) -> None:
     """Every known goal is a valid resting configuration, and the graph's nodes include them."""
     import torch

@@ -12,7 +12,7 @@ import pytest
 from hme.experiments.config import ConfigError
 from hme.experiments.presets import resolve
 from hme.train.run_dir import read_metrics
-from hme.train.runner import run
+from hme.train.runner import evaluate_run, run
 from hme.train.trainer import TrainerContext, get_trainer
 
 TINY = ["trainer.updates_per_cycle=3"]
@@ -43,6 +43,21 @@ def test_tiny_run_resumes_with_identical_metrics_and_is_deterministic(tmp_path: 
     assert 0 < last["coverage"] <= 1 and last["social_fraction"] > 0
     assert all(f"sr/cell{k}" in last for k in range(1, 41)) and 0 <= last["global_sr"] <= 1
     assert (straight / "checkpoints" / "latest.pt").is_file()
+
+
+def test_hme_eval_reproduces_the_runs_own_rows(tmp_path: Path) -> None:
+    """``evaluate_run`` of the epoch-k checkpoint gives the epoch-k row: the evaluation's reset seed comes
+    from the run seed and the epoch, not from a stream that earlier evaluations advanced (with such a
+    stream, seed 2 scored 0.0 instead of the row's 0.025 at epoch 1)."""
+    config = resolve("maze-four-rooms-p100", "tiny", [*TINY, "checkpoint_every=1"], seed=2, epochs=2)
+    run(config, tmp_path / "run", progress=False)
+    rows = comparable(read_metrics(tmp_path / "run" / "metrics.csv"))
+    for checkpoint, epoch in (("epoch_1", 1), ("latest", 2)):
+        evaluation = evaluate_run(tmp_path / "run", checkpoint=checkpoint)
+        metrics = comparable([evaluation["metrics"]])[0]
+        assert evaluation["epoch"] == epoch and metrics == {key: rows[epoch][key] for key in metrics}
+    fresh = comparable([evaluate_run(tmp_path / "run", seed=1)["metrics"]])[0]
+    assert fresh["coverage"] == rows[2]["coverage"]  # other starts, the same agent
 
 
 def test_other_seed_gives_other_results(tmp_path: Path) -> None:

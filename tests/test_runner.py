@@ -251,4 +251,12 @@ def test_train_command_runs_refuses_and_resumes(tmp_path: Path) -> None:
     assert changed.exit_code == 2 and "trainer.arms: 3 -> 5" in changed.output
     evaluated = cli.invoke(app, ["eval", str(out), "--goals", "all"])
     assert evaluated.exit_code == 0 and "sr/arm2" in evaluated.stdout
+    row = MetricsFile(RunPaths(out).metrics).read_raw()[-1]
+    default = cli.invoke(app, ["eval", str(out)])  # the run's own draws: the last row's global_sr
+    shown = dict(line.split() for line in default.stdout.splitlines()[1:])
+    assert default.exit_code == 0 and float(shown["global_sr"]) == float(row["global_sr"])
+    seeded = cli.invoke(app, ["eval", str(out), "--seed", "4"])
+    assert seeded.exit_code == 0 and "'seed': 4" in seeded.stdout
+    help_text = cli.invoke(app, ["eval", "--help"]).stdout
+    assert "--seed" in help_text and "metrics.csv row" in " ".join(help_text.split())
     assert torch.get_num_threads() == 1

@@ -49,8 +49,11 @@ class LoadedRun:
         return agent.act(np.atleast_2d(obs), np.atleast_2d(achieved), np.atleast_2d(goal), deterministic)
 
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
-        """The trainer's evaluation (``None``: as in training; ``{"goals": "oracle"}``: oracle coverage)."""
-        return dict(self.trainer.evaluate(dict(options) if options else None))
+        """The trainer's evaluation (``None``: as in training; ``{"goals": "oracle"}``: oracle coverage).
+
+        It draws the starts and goals of the run's evaluation after the checkpoint's epoch (``{"seed": S}``:
+        others), so by default it reproduces that epoch's ``metrics.csv`` row."""
+        return dict(self.trainer.evaluate({"epoch": self.epoch, **(options or {})}))
 
     def render(
         self,

@@ -130,14 +130,29 @@ def evaluate(
         list[str] | None, typer.Option("--option", help="Extra evaluation option key=value for the trainer.")
     ] = None,
     device: Annotated[str | None, typer.Option("--device", help="cpu or cuda (default: the run's).")] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed",
+            min=0,
+            help="Draw other evaluation starts and goals from this seed. Default: the run's own draws for "
+            "the checkpoint's epoch, so the metrics equal that epoch's metrics.csv row.",
+        ),
+    ] = None,
 ) -> None:
-    """Evaluate a run's checkpoint; prints the metrics and saves them under DIR/evals/."""
+    """Evaluate a run's checkpoint; prints the metrics and saves them under DIR/evals/.
+
+    By default the evaluation reproduces the run's metrics.csv row of the checkpoint's epoch (same starts
+    and goals, drawn from the run seed and the epoch); --seed S draws fresh ones.
+    """
     from hme.train.runner import evaluate_run
 
     options = _parse_options(option or [])
     if goals is not None:
         options["goals"] = goals
-    result = _guarded(lambda: evaluate_run(run_dir, options or None, checkpoint=checkpoint, device=device))
+    result = _guarded(
+        lambda: evaluate_run(run_dir, options or None, checkpoint=checkpoint, device=device, seed=seed)
+    )
     typer.echo(f"{run_dir} {result['checkpoint']} (epoch {result['epoch']}) options {result['options']}")
     for key, value in result["metrics"].items():
         typer.echo(f"  {key:<32} {value:.6g}" if isinstance(value, float) else f"  {key:<32} {value}")

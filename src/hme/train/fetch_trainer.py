@@ -43,7 +43,7 @@ from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConf
 from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
 from hme.train.fetch_social import GoalSourceConfig, SocialConfig, SocialEpisodes
-from hme.train.trainer import TrainerContext, register_trainer
+from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
 
 
 class FetchTrainerConfig(BaseModel):
@@ -185,8 +185,7 @@ class FetchTrainer:
         dim = layout(s.n_blocks).dim
         obs_dim = observation_dim(s.n_blocks)
         self.collect_rng = _rng(config.seed, 1)
-        self.her_rng = _rng(config.seed, 2)
-        self.eval_rng = _rng(config.seed, 3)
+        self.her_rng = _rng(config.seed, 2)  # stream 3: evaluations (hme.train.trainer.evaluation_rng)
         self.action_rng = _rng(config.seed, 4)
         networks = build_actor_critic(
             s.network, obs_dim=obs_dim, goal_dim=dim, action_dim=ACTION_DIM, seed=config.seed
@@ -338,8 +337,11 @@ class FetchTrainer:
 
     # -------------------------------------------------------------------------------- evaluation
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
-        """Class evaluation (training, or ``goals=classes``) or the oracle evaluation (``goals=oracle``)."""
-        options = dict(options or {})
+        """Class evaluation (training, or ``goals=classes``) or the oracle evaluation (``goals=oracle``).
+
+        Starts and goals come from the run seed and ``options["epoch"]`` (``seed``: other ones), so
+        ``hme eval`` of an epoch's checkpoint gives that epoch's row."""
+        rng, options = evaluation_rng(self.seed, options)
         unknown = sorted(set(options) - set(EVAL_OPTIONS))
         if unknown:
             raise ValueError(
@@ -351,7 +353,7 @@ class FetchTrainer:
         profile = Profile()
         evaluate = self.evaluator.evaluate_oracle if goals == "oracle" else self.evaluator.evaluate_classes
         started = time.perf_counter()
-        metrics = evaluate(self.act_deterministic, self.graph, self.memory, self.eval_rng, profile)
+        metrics = evaluate(self.act_deterministic, self.graph, self.memory, rng, profile)
         metrics["known_goals"] = len(self.memory)
         metrics["graph_nodes"] = self.graph.n_nodes
         metrics["graph_edges"] = self.graph.n_edges
@@ -368,7 +370,7 @@ class FetchTrainer:
             "worlds": self.runner.state_dict(),
             "rngs": {
                 name: getattr(self, name).bit_generator.state
-                for name in ("collect_rng", "her_rng", "eval_rng", "action_rng")
+                for name in ("collect_rng", "her_rng", "action_rng")
             },
             "counters": dict(self.counters),
             "social": self.social.state_dict(),
@@ -382,7 +384,8 @@ class FetchTrainer:
         self.graph.load_state_dict(state["graph"])
         self.runner.load_state_dict(state["worlds"])
         for name, rng_state in state["rngs"].items():
-            getattr(self, name).bit_generator.state = rng_state
+            if name != "eval_rng":  # older checkpoints kept an evaluation stream, now unused
+                getattr(self, name).bit_generator.state = rng_state
         self.counters = {key: int(value) for key, value in state["counters"].items()}
         if "social" in state:  # checkpoints of the individual trainer before HME was wired in have none
             self.social.load_state_dict(state["social"])

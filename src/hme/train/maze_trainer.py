@@ -37,7 +37,7 @@ from hme.rl.config import (
     ReplayConfig,
     SACConfig,
 )
-from hme.train.trainer import TrainerContext, register_trainer
+from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
 
 EVAL_OPTIONS = ("backend",)
 
@@ -115,10 +115,11 @@ class MazeTrainer:
         self.context = context
         c = self.config
         torch.set_num_threads(1)
-        seeds = np.random.SeedSequence(int(config.seed)).spawn(6)
+        self.seed = int(config.seed)
+        seeds = np.random.SeedSequence(self.seed).spawn(6)
         self.rng = np.random.default_rng(seeds[0])  # chain modes, goals, planner draws
         self.her_rng = np.random.default_rng(seeds[1])  # replay sampling
-        self.eval_rng = np.random.default_rng(seeds[2])  # evaluation resets
+        # seeds[2] is unused: evaluations draw from hme.train.trainer.evaluation_rng (run seed, epoch)
         partner_rng = np.random.default_rng(seeds[3])
         self.env_rng = np.random.default_rng(seeds[4])  # training env re-seeding per epoch
         torch_seeds = seeds[5].generate_state(2)
@@ -325,10 +326,13 @@ class MazeTrainer:
         return self._eval_envs[backend]
 
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
-        """Every cell from the start cell along the safest path, deterministic policy (mazes.md §3.2)."""
+        """Every cell from the start cell along the safest path, deterministic policy (mazes.md §3.2).
+
+        The evaluation env's reset seed comes from the run seed and ``options["epoch"]`` (``seed``: another
+        one), so ``hme eval`` of an epoch's checkpoint gives that epoch's row."""
         from hme.train.maze_episodes import evaluate_paths
 
-        options = dict(options or {})
+        rng, options = evaluation_rng(self.seed, options)
         unknown = sorted(set(options) - set(EVAL_OPTIONS))
         if unknown:
             raise ValueError(f"unknown evaluation option(s) {unknown}; accepted: {', '.join(EVAL_OPTIONS)}")
@@ -348,7 +352,7 @@ class MazeTrainer:
             sub_goals,
             self.config.rollout_steps,
             self.config.eval_success_distance,
-            seed=int(self.eval_rng.integers(2**31)),
+            seed=int(rng.integers(2**31)),
         )
         n_cells = self.layout.num_cells
         metrics: dict[str, float] = {
@@ -381,7 +385,8 @@ class MazeTrainer:
         }
 
     def _rngs(self) -> dict[str, np.random.Generator]:
-        return {"main": self.rng, "her": self.her_rng, "eval": self.eval_rng, "env": self.env_rng}
+        # older checkpoints also hold "eval" (a stream evaluations no longer use); loading ignores it
+        return {"main": self.rng, "her": self.her_rng, "env": self.env_rng}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])

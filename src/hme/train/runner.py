@@ -1,7 +1,7 @@
 """The experiment runner: one run directory, one trainer, the epoch loop, metrics, checkpoints, resume.
 
 ``run(config, out_dir)`` evaluates once before training (epoch 0) and then, for each epoch:
-``trainer.train_epoch(epoch)`` -> ``trainer.evaluate()`` -> one fsynced ``metrics.csv`` row ->
+``trainer.train_epoch(epoch)`` -> ``trainer.evaluate({"epoch": epoch})`` -> one fsynced ``metrics.csv`` row ->
 ``checkpoints/latest.pt`` (and ``epoch_<k>.pt`` every ``checkpoint_every`` epochs) -> ``status.json``.
 A run killed at any moment resumes from its latest checkpoint; rows written after that checkpoint
 are dropped and recomputed, so the resumed run's rows equal an uninterrupted run's.
@@ -42,6 +42,7 @@ from hme.train.run_dir import (
     write_json,
 )
 from hme.train.trainer import (
+    EVAL_CONTEXT_OPTIONS,
     REQUIRED_TRAIN_KEYS,
     Trainer,
     TrainerContext,
@@ -311,7 +312,9 @@ class _EpochLoop:
 
     def start(self) -> None:
         """Epoch 0: evaluate the untrained agent (when configured) and checkpoint."""
-        evaluation = check_metrics(self.trainer.evaluate(), "evaluate()") if self.config.eval_at_start else {}
+        evaluation = {}
+        if self.config.eval_at_start:
+            evaluation = check_metrics(self.trainer.evaluate({"epoch": 0}), "evaluate()")
         self._record(0, {}, evaluation)
 
     def restore(self, checkpoint: Mapping[str, Any]) -> None:
@@ -348,7 +351,7 @@ class _EpochLoop:
             missing = [key for key in REQUIRED_TRAIN_KEYS if key not in train]
             if missing:
                 raise ValueError(f"train_epoch() must return the cumulative counters {', '.join(missing)}")
-            evaluation = check_metrics(self.trainer.evaluate(), "evaluate()")
+            evaluation = check_metrics(self.trainer.evaluate({"epoch": epoch}), "evaluate()")
             both = sorted(set(train) & set(evaluation))
             if both:
                 raise ValueError(
@@ -433,13 +436,25 @@ def evaluate_run(
     *,
     checkpoint: str = "latest",
     device: str | None = None,
+    seed: int | None = None,
     console: Console | None = None,
 ) -> dict[str, Any]:
     """Load a checkpoint of ``run_dir``, call the trainer's ``evaluate(options)``, and save the result.
 
-    The result (checkpoint, epoch, options, metrics) is written to ``evals/<checkpoint>[-options].json``
-    in the run directory and returned.
+    The trainer gets the checkpoint's epoch, so by default the evaluation draws the starts and goals of the
+    run's own evaluation after that epoch and reproduces its ``metrics.csv`` row (options aside). ``seed``
+    draws other ones (:func:`hme.train.trainer.evaluation_rng`). The result (checkpoint, epoch, options,
+    metrics) is written to ``evals/<checkpoint>[-options].json`` in the run directory and returned.
     """
+    options = dict(options or {})
+    reserved = sorted(set(options) & set(EVAL_CONTEXT_OPTIONS))
+    if reserved:
+        raise ValueError(
+            f"evaluation option(s) {', '.join(reserved)} are set from the checkpoint; use --checkpoint "
+            "epoch_<k> to choose the epoch and --seed to draw other starts and goals"
+        )
+    if seed is not None:
+        options["seed"] = seed
     paths = RunPaths(Path(run_dir))
     config = from_json_dict(read_config_json(paths.root))
     if device is not None:
@@ -454,16 +469,16 @@ def evaluate_run(
         )
         try:
             trainer.load_state_dict(state["trainer"])
-            metrics = check_metrics(trainer.evaluate(dict(options) if options else None), "evaluate()")
+            metrics = check_metrics(trainer.evaluate({**options, "epoch": int(state["epoch"])}), "evaluate()")
         finally:
             trainer.close()
         result = {
             "checkpoint": path.stem,
             "epoch": int(state["epoch"]),
-            "options": dict(options or {}),
+            "options": options,
             "metrics": metrics,
         }
-        suffix = "".join(f"-{key}={value}" for key, value in sorted((options or {}).items()))
+        suffix = "".join(f"-{key}={value}" for key, value in sorted(options.items()))
         name = re.sub(r"[^A-Za-z0-9_.=-]+", "_", f"{path.stem}{suffix}")
         write_json(paths.root / "evals" / f"{name}.json", result)
         logger.info("evaluated %s (epoch %d) with options %s", path.stem, result["epoch"], result["options"])

@@ -30,6 +30,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
+import numpy as np
 from pydantic import BaseModel
 
 from hme.experiments.plugins import import_if_present, load_plugins
@@ -54,6 +55,33 @@ RUNNER_KEYS: tuple[str, ...] = ("epoch", "wall_s")
 
 #: Prefix of timing columns (seconds spent in a phase during the epoch); excluded from determinism.
 PROFILE_PREFIX = "profile/"
+
+#: Evaluation options every trainer accepts besides its own: the runner passes ``epoch``, ``hme eval``
+#: the checkpoint's ``epoch`` and, with ``--seed``, ``seed``. They pick the evaluation's starts and goals.
+EVAL_CONTEXT_OPTIONS: tuple[str, ...] = ("epoch", "seed")
+
+#: Stream number of evaluation RNGs in ``SeedSequence([run_seed, EVAL_STREAM, epoch, ...])``.
+EVAL_STREAM = 3
+
+
+def evaluation_rng(
+    run_seed: int, options: Mapping[str, Any] | None
+) -> tuple[np.random.Generator, dict[str, Any]]:
+    """The RNG of one evaluation, and the trainer's own options (those not in :data:`EVAL_CONTEXT_OPTIONS`).
+
+    The RNG depends only on the run seed and ``options["epoch"]`` (0 when absent), not on earlier draws,
+    so the runner's evaluation after epoch k and ``hme eval`` of the epoch-k checkpoint draw the same
+    starts and goals and give the same metrics. ``options["seed"]`` (``hme eval --seed S``) draws other
+    ones, again reproducibly.
+    """
+    own = dict(options or {})
+    epoch = own.pop("epoch", 0)
+    seed = own.pop("seed", None)
+    for name, value in (("epoch", epoch), ("seed", 0 if seed is None else seed)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+            raise ValueError(f"evaluation option {name} must be an integer >= 0, got {value!r}")
+    entropy = [int(run_seed), EVAL_STREAM, int(epoch)] + ([] if seed is None else [1, int(seed)])
+    return np.random.default_rng(np.random.SeedSequence(entropy)), own
 
 
 @dataclass(frozen=True)
@@ -108,10 +136,12 @@ class Trainer(Protocol):
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
         """Evaluate the current agent and return the metrics of one evaluation.
 
-        ``options`` is ``None`` during training (the trainer's configured evaluation); ``hme eval``
-        passes the user's extra options (e.g. ``{"goals": "oracle"}``), which a trainer validates
-        and rejects with a ValueError naming the option and the accepted values.
-        Evaluation may draw from the trainer's RNGs (it is part of the deterministic sequence).
+        ``options`` always may hold :data:`EVAL_CONTEXT_OPTIONS`: the runner passes ``{"epoch": k}``
+        after epoch k, ``hme eval`` the checkpoint's epoch (and ``seed`` with ``--seed``). Draw the
+        evaluation's starts and goals from :func:`evaluation_rng` (not from a stream that advances from
+        one evaluation to the next), so that ``hme eval DIR`` reproduces the run's metrics row. The rest
+        are the user's extra options (e.g. ``{"goals": "oracle"}``), which a trainer validates and rejects
+        with a ValueError naming the option and the accepted values. Evaluating must not change training.
         """
         ...
 
