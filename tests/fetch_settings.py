@@ -9,6 +9,7 @@ SMALL_FETCH = [
     "trainer.updates_per_cycle=3",
     "trainer.warmup_episodes=4",
     "trainer.eval_goals_per_class=2",
+    "trainer.eval_nontrivial_per_class=2",
     "trainer.eval_direct_steps=12",
     "trainer.max_path_nodes=3",
     "trainer.network.hidden=16",

@@ -207,3 +207,35 @@ def test_episode_runner_follows_paths_and_stops_at_the_first_failure() -> None:
             expected = np.where(starts == far_key, first_subgoal, stack_key)
             np.testing.assert_array_equal(goals, expected)
     env.close()
+
+
+def test_nontrivial_evaluation_starts_never_satisfy_their_goal() -> None:
+    """C1 (2 blocks close) is satisfied by about 8 % of coplanar starts: the paper's sr/C1 counts those
+    for a still arm, sr_nontrivial/C1 draws them again and scores a still arm 0."""
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.envs.vector import FetchManipulateVectorEnv
+    from hme.goals.evaluation import sample_goals
+    from hme.semantics.configuration import pack_configurations
+    from hme.train.fetch_episodes import Profile
+    from hme.train.fetch_eval import EvalSettings, Evaluator
+
+    def still(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return np.zeros((obs.shape[0], 4), dtype=np.float32)
+
+    settings = EvalSettings("planner", 20, 12, 12, 3, 5, 256, nontrivial_per_class=40)
+    evaluator = Evaluator(2, settings, lambda k: FetchManipulateVectorEnv(k, n_blocks=2, num_threads=1))
+    try:
+        goals = sample_goals(2, 120, np.random.default_rng(0), classes=["C1"])["C1"]
+        args = (still, SemanticGraph(), np.random.default_rng(1), Profile())
+        success, starts, _ = evaluator.pursue(goals, *args)
+        assert 0 < success.sum() < 40  # some starts are already close: a still arm "succeeds"
+        success, starts, _ = evaluator.pursue(goals, *args, nontrivial=True)
+        assert not success.any()
+        assert (starts != pack_configurations(goals, check=False)).all()
+        metrics = evaluator.evaluate_classes(
+            still, SemanticGraph(), GoalMemory(5, np.int8), np.random.default_rng(2), Profile()
+        )
+        assert metrics["sr_nontrivial/C1"] == metrics["global_sr_nontrivial"] == 0.0
+    finally:
+        evaluator.close()

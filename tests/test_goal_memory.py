@@ -189,3 +189,28 @@ def test_bad_construction_and_counts():
         memory.sample(-1, np.random.default_rng(0))
     with pytest.raises(ValueError, match="goal indices"):
         memory.batch([3])
+
+
+def test_sample_other_than_never_returns_the_start_when_another_goal_is_known():
+    memory = GoalMemory(2, np.int8)
+    memory.add_reached([10, 20, 30], np.array([[1, 1], [1, -1], [-1, 1]], dtype=np.int8))
+    rng = np.random.default_rng(0)
+    starts = [10, 20, 30, 99] * 500
+    keys = np.array(memory.sample_other_than(starts, rng).keys).reshape(500, 4)
+    for column, start in enumerate([10, 20, 30]):
+        drawn = keys[:, column]
+        assert start not in drawn
+        others = sorted({10, 20, 30} - {start})
+        counts = [int((drawn == k).sum()) for k in others]
+        assert min(counts) > 200  # uniform over the two others (500 draws)
+    assert set(keys[:, 3].tolist()) == {10, 20, 30}  # an unknown start: any known goal
+    again = memory.sample_other_than(starts, np.random.default_rng(0)).keys
+    assert again == keys.reshape(-1).tolist()
+
+
+def test_sample_other_than_with_only_the_start_known_gives_the_start():
+    memory = GoalMemory(2, np.int8)
+    memory.add_reached([10], np.array([[1, 1]], dtype=np.int8))
+    assert memory.sample_other_than([10, 10], np.random.default_rng(0)).keys == [10, 10]
+    with pytest.raises(ValueError, match="empty goal memory"):
+        GoalMemory(2, np.int8).sample_other_than([10], np.random.default_rng(0))

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hme.rl.her import DistanceReward, FutureRelabeler, MultiCriteriaRelabeler
+from hme.rl.her import (
+    DistanceReward,
+    FutureRelabeler,
+    MultiCriteriaRelabeler,
+    TransitionBatch,
+    goal_statistics,
+)
 from hme.rl.replay import RolloutReplay
 from hme.semantics.layout import layout
 
@@ -198,3 +204,13 @@ def test_samplers_refuse_bad_input() -> None:
         MultiCriteriaRelabeler(2, strategy="episode")
     with pytest.raises(ValueError, match="k must be"):
         FutureRelabeler(DistanceReward(), k=-1)
+
+
+def test_goal_statistics_counts_trivial_and_reaching_transitions() -> None:
+    goal = np.array([[1, 1], [1, 1], [1, 1], [1, 1]], dtype=np.float32)
+    achieved = np.array([[1, 1], [-1, 1], [-1, 1], [1, 1]], dtype=np.float32)
+    next_achieved = np.array([[1, 1], [1, 1], [-1, 1], [1, -1]], dtype=np.float32)
+    zeros = np.zeros((4, 1), dtype=np.float32)
+    batch = TransitionBatch(zeros, achieved, goal, zeros, zeros[:, 0], zeros, next_achieved, goal, goal)
+    stats = goal_statistics(batch)
+    assert stats == {"her/trivial_share": 0.25, "her/positives_per_batch": 1.0}

@@ -47,27 +47,40 @@ def _point_mass_agent(seed: int) -> SACAgent:
     return SACAgent(nets, SACConfig(gamma=0.9), RunningNormalizer(2), RunningNormalizer(2), seed=seed)
 
 
-def _train_point_mass(k: float, cycles: int = 40, updates: int = 20, seed: int = 0) -> tuple[float, float]:
+def _train_point_mass(
+    k: float, cycles: int = 40, updates: int = 20, seed: int = 0, gaps: list[float] | None = None
+) -> tuple[float, float]:
+    """(untrained, trained) success rates; ``gaps`` receives q/action_gap before and after training."""
     rng = np.random.default_rng(seed)
     agent = _point_mass_agent(seed)
     replay = RolloutReplay(100_000, HORIZON, 2, 2, 2, achieved_dtype=np.float32)
     sampler = FutureRelabeler(DistanceReward(RADIUS), strategy="future", k=k)
     untrained = _success_rate(agent)
-    for _ in range(cycles):
+    probe = None
+    for cycle in range(cycles):
         obs, goal, actions, _ = _point_mass_rollouts(agent, rng, deterministic=False)
         replay.store(obs, obs, goal, actions)
         agent.obs_normalizer.update(obs)
         agent.goal_normalizer.update(obs)
+        if cycle == 0:
+            probe = sampler.sample(replay, 256, np.random.default_rng(99))
+            if gaps is not None:
+                gaps.append(agent.action_gap(probe)["q/action_gap"])
         for _ in range(updates):
             agent.update(sampler.sample(replay, agent.config.batch_size, rng))
+    if gaps is not None:
+        gaps.append(agent.action_gap(probe)["q/action_gap"])
     return untrained, _success_rate(agent)
 
 
 @pytest.mark.slow
 def test_flat_sac_her_learns_point_mass_reach() -> None:
     """800 updates reach ~1.0 success (untrained ~0.01); without relabelling the same budget stays near 0."""
-    untrained, trained = _train_point_mass(k=4)
+    gaps: list[float] = []
+    untrained, trained = _train_point_mass(k=4, gaps=gaps)
     assert untrained < 0.1
+    # A critic that learned what actions do prefers the policy's action to random ones.
+    assert abs(gaps[0]) < 0.05 < gaps[1], gaps
     assert trained >= 0.8, f"success rate {trained:.2f} after training (untrained {untrained:.2f})"
     _, without_her = _train_point_mass(k=0)
     assert without_her < trained - 0.5, (without_her, trained)
@@ -221,3 +234,18 @@ def test_config_validation() -> None:
         SACConfig(polyak=1.0)
     with pytest.raises(ValueError, match="device"):
         SACConfig(device="tpu")
+
+
+def test_action_gap_is_deterministic_and_leaves_the_noise_stream_alone() -> None:
+    agent = _point_mass_agent(0)
+    rng = np.random.default_rng(0)
+    obs, goal, actions, _ = _point_mass_rollouts(agent, rng, deterministic=False)
+    replay = RolloutReplay(10_000, HORIZON, 2, 2, 2, achieved_dtype=np.float32)
+    replay.store(obs, obs, goal, actions)
+    probe = FutureRelabeler(DistanceReward(RADIUS)).sample(replay, 64, np.random.default_rng(1))
+    state = agent.generator.get_state()
+    first = agent.action_gap(probe, n_random=8, seed=3)
+    assert torch.equal(agent.generator.get_state(), state)
+    assert agent.action_gap(probe, n_random=8, seed=3) == first
+    assert set(first) == {"q/action_gap", "q/random_std", "q/probe"}
+    assert first["q/random_std"] > 0

@@ -164,6 +164,24 @@ class GoalMemory:
             raise ValueError(f"cannot draw {n} distinct goals from {len(self)} known goals")
         return self.batch(rng.choice(len(self), size=n, replace=replace))
 
+    def sample_other_than(
+        self, starts: Sequence[Hashable] | np.ndarray, rng: np.random.Generator
+    ) -> GoalBatch:
+        """One known goal per start, drawn uniformly among the known goals that differ from that start.
+
+        A goal equal to its start is already satisfied: pursuing it teaches nothing (GANGSTR departure
+        ``skip_satisfied_goals``, docs/gangstr.md). A start that is the only known goal gets itself. One
+        uniform draw per start, in order, whatever the starts are (the RNG advances the same)."""
+        position = self.indices_of(starts)
+        n = len(self)
+        if n == 0:
+            raise ValueError("cannot sample from an empty goal memory: no goal is known yet")
+        known = position >= 0
+        choices = np.where(known, n - 1, n) if n > 1 else np.ones(position.size, dtype=np.int64)
+        index = np.floor(rng.random(position.size) * choices).astype(np.int64)
+        index += known & (n > 1) & (index >= position)
+        return self.batch(index)
+
     def least_visited(self, n: int, rng: np.random.Generator | None = None) -> GoalBatch:
         """The ``n`` least visited known goals (novelty, Go-Explore), fewest visits first.
 

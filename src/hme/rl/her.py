@@ -55,6 +55,18 @@ class TransitionBatch(NamedTuple):
     """(B, goal_dim) the rollout's last achieved goal ag_T (for the competence estimator)."""
 
 
+def goal_statistics(batch: TransitionBatch) -> dict[str, float]:
+    """What a sampled batch can teach: ``her/trivial_share``, the share of transitions whose goal is
+    satisfied before and after the step (nothing to learn but "stay"), and ``her/positives_per_batch``,
+    the transitions that reach their goal at this step (satisfied after, not before)."""
+    before = (batch.achieved == batch.goal).all(axis=1)
+    after = (batch.next_achieved == batch.goal).all(axis=1)
+    return {
+        "her/trivial_share": float((before & after).mean()),
+        "her/positives_per_batch": float((after & ~before).sum()),
+    }
+
+
 class HindsightSampler(Protocol):
     """What a trainer needs from a sampler."""
 

@@ -288,6 +288,27 @@ class SACAgent:
         return metrics
 
     @torch.no_grad()
+    def action_gap(self, batch: TransitionBatch, n_random: int = 16, seed: int = 0) -> dict[str, float]:
+        """How much the critic tells actions apart on ``batch``: min(Q1, Q2) of the deterministic action
+        minus the mean over ``n_random`` uniform random actions (``q/action_gap``), the spread (std) of Q
+        over those random actions (``q/random_std``), and the probe's mean Q (``q/probe``). A critic that
+        cannot see what an action does has a gap and a spread near 0. Uses its own generator (``seed``),
+        so the agent's noise stream is untouched."""
+        b = self.to_tensors(batch)
+        mean, _ = self.actor(b.obs, b.achieved, b.goal)
+        q_policy = torch.min(*self.critic(b.obs, b.achieved, b.goal, torch.tanh(mean)))
+        generator = torch.Generator(device=self.device).manual_seed(int(seed))
+        n = b.obs.shape[0]
+        actions = torch.rand((n_random * n, self.action_dim), generator=generator, device=self.device)
+        repeat = [x.repeat(n_random, 1) for x in (b.obs, b.achieved, b.goal)]
+        q_random = torch.min(*self.critic(*repeat, actions * 2 - 1)).reshape(n_random, n)
+        return {
+            "q/action_gap": float((q_policy - q_random.mean(0)).mean()),
+            "q/random_std": float(q_random.std(0).mean()),
+            "q/probe": float(q_policy.mean()),
+        }
+
+    @torch.no_grad()
     def update_target(self) -> None:
         """Polyak step of the target critics: target <- polyak * target + (1 - polyak) * online."""
         torch._foreach_mul_(self._target_params, self.config.polyak)

@@ -221,6 +221,8 @@ class EpisodeRunner:
         settings: planner settings.
         reset_between_episodes: 'always' (paper: reset before every new long-term goal) or 'if_fallen'
             (authors' code: reset only when a block fell off the table).
+        skip_satisfied_goals: draw an episode's goal among the known goals other than its start
+            configuration (a goal already satisfied teaches nothing).
     """
 
     def __init__(
@@ -230,8 +232,10 @@ class EpisodeRunner:
         stability_window: int,
         settings: PlannerSettings,
         reset_between_episodes: Literal["always", "if_fallen"],
+        skip_satisfied_goals: bool = False,
     ) -> None:
         self.env = env
+        self.skip_satisfied_goals = skip_satisfied_goals
         self.horizon = horizon
         self.stability_window = stability_window
         self.settings = settings
@@ -326,13 +330,15 @@ class EpisodeRunner:
         with profile("bookkeeping"):
             rows = np.flatnonzero(starting)
             if rows.size:
-                if len(memory):
+                start_keys = pack_configurations(obs["achieved_goal"][rows], check=False).tolist()
+                if len(memory) and self.skip_satisfied_goals:
+                    goal_keys = memory.sample_other_than(start_keys, rng).keys
+                elif len(memory):
                     goal_keys = memory.sample(rows.size, rng).keys
                 else:
                     goal_keys = [
                         int(pack_configurations(self.impossible_goal[None], check=False)[0])
                     ] * rows.size
-                start_keys = pack_configurations(obs["achieved_goal"][rows], check=False).tolist()
                 if social is not None and phase is not None:
                     goal_keys = list(goal_keys)
                     start_states = (obs["observation"][rows], obs["achieved_goal"][rows])

@@ -10,7 +10,12 @@ reset to a coplanar start, the deterministic policy (tanh of the mean). Two prot
   exact match, so success = the goal was matched at some step.
 
 ``global_sr`` is the mean over the paper's 10 classes (those that exist for N blocks); C3 is logged apart
-as ``sr/C3``. The oracle evaluation (``hme eval DIR --goals oracle``) runs every goal of the oracle space
+as ``sr/C3``. Beside the paper's numbers, ``sr_nontrivial/<class>`` and ``global_sr_nontrivial`` measure
+skill: ``nontrivial_per_class`` (40) attempts per class, each from a start that does not satisfy its goal
+already (such starts are drawn again), so a still arm scores 0 (with 2 blocks about 8 % of coplanar starts
+already have the blocks close, which a still arm "reaches" in ``sr/C1``).
+
+The oracle evaluation (``hme eval DIR --goals oracle``) runs every goal of the oracle space
 the agent knows once and reports ``oracle/sr`` and ``oracle/coverage`` = known oracle goals / oracle goals
 (the authors' ``evaluate_goals.py``).
 
@@ -50,6 +55,12 @@ class EvalSettings:
     max_path_nodes: int
     stability_window: int
     max_worlds: int
+    nontrivial_per_class: int = 40
+    """Attempts per class of the skill-measuring evaluation (``sr_nontrivial``); 0 turns it off."""
+
+
+MAX_RESAMPLES = 1000
+"""Resets per world before giving up on a start that does not satisfy its goal already."""
 
 
 class Evaluator:
@@ -87,11 +98,15 @@ class Evaluator:
         graph: SemanticGraph,
         rng: np.random.Generator,
         profile: Profile,
+        nontrivial: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pursue each goal row from a fresh coplanar reset; returns (success (G,), start and final
-        configuration codes (G,)). Goals are run in chunks of ``max_worlds`` worlds."""
+        configuration codes (G,)). Goals are run in chunks of ``max_worlds`` worlds. ``nontrivial``: a
+        world whose start already satisfies its goal is reset again (new seed) until it does not."""
         results = [
-            self._pursue_chunk(goals[start : start + self.settings.max_worlds], act, graph, rng, profile)
+            self._pursue_chunk(
+                goals[start : start + self.settings.max_worlds], act, graph, rng, profile, nontrivial
+            )
             for start in range(0, goals.shape[0], self.settings.max_worlds)
         ]
         if not results:
@@ -100,7 +115,13 @@ class Evaluator:
         return success, starts, finals
 
     def _pursue_chunk(
-        self, goals: np.ndarray, act: ActFn, graph: SemanticGraph, rng: np.random.Generator, profile: Profile
+        self,
+        goals: np.ndarray,
+        act: ActFn,
+        graph: SemanticGraph,
+        rng: np.random.Generator,
+        profile: Profile,
+        nontrivial: bool = False,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         env = self.env(goals.shape[0])
         s = self.settings
@@ -109,6 +130,20 @@ class Evaluator:
             obs, _ = env.reset(seed=seeds, options={"goals": goals})
         goal_codes = pack_configurations(goals, check=False)
         starts = pack_configurations(obs["achieved_goal"], check=False)
+        for _ in range(MAX_RESAMPLES if nontrivial else 0):
+            satisfied = starts == goal_codes
+            if not satisfied.any():
+                break
+            seeds = rng.integers(0, 2**31 - 1, size=env.num_envs)
+            with profile("physics"):
+                obs, _ = env.reset(seed=seeds, options={"reset_mask": satisfied})
+            starts = pack_configurations(obs["achieved_goal"], check=False)
+        else:
+            if nontrivial and (starts == goal_codes).any():
+                raise RuntimeError(
+                    f"no start that leaves the goal unsatisfied in {MAX_RESAMPLES} resets; "
+                    "is the goal the only coplanar start configuration?"
+                )
         if s.protocol == "direct":
             batch, _ = run_rollout(env, obs, act, s.direct_steps, s.stability_window, profile, self.on_step)
             reached = batch.first_success_step > 0
@@ -165,17 +200,21 @@ class Evaluator:
         rng: np.random.Generator,
         profile: Profile,
     ) -> dict[str, float]:
-        """Per-class success rates, ``global_sr``, and what the agent knows per class."""
-        per_class = sample_goals(self.n_blocks, self.settings.goals_per_class, rng)
-        names = list(per_class)
-        goals = np.concatenate([per_class[name] for name in names])
-        success, _, _ = self.pursue(goals, act, graph, rng, profile)
-        rates = success.reshape(len(names), self.settings.goals_per_class).mean(axis=1)
-        metrics: dict[str, float] = {
-            f"sr/{name}": float(rate) for name, rate in zip(names, rates, strict=True)
-        }
+        """Per-class success rates, ``global_sr``, their skill-measuring twins ``sr_nontrivial/<class>``
+        and ``global_sr_nontrivial``, and what the agent knows per class."""
         scored = global_score_classes(self.n_blocks)
-        metrics["global_sr"] = float(np.mean([metrics[f"sr/{name}"] for name in scored]))
+        metrics: dict[str, float] = {}
+        runs = [("sr", self.settings.goals_per_class, False)]
+        if self.settings.nontrivial_per_class:
+            runs.append(("sr_nontrivial", self.settings.nontrivial_per_class, True))
+        for prefix, per_class_count, nontrivial in runs:
+            per_class = sample_goals(self.n_blocks, per_class_count, rng)
+            names = list(per_class)
+            goals = np.concatenate([per_class[name] for name in names])
+            success, _, _ = self.pursue(goals, act, graph, rng, profile, nontrivial=nontrivial)
+            rates = success.reshape(len(names), per_class_count).mean(axis=1)
+            metrics.update({f"{prefix}/{name}": float(rate) for name, rate in zip(names, rates, strict=True)})
+            metrics[f"global_{prefix}"] = float(np.mean([metrics[f"{prefix}/{name}"] for name in scored]))
         known = count_by_class(memory.goals) if len(memory) else dict.fromkeys(names, 0)
         metrics.update({f"known/{name}": int(known.get(name, 0)) for name in names})
         return metrics

@@ -92,6 +92,11 @@ class FetchTrainerConfig(BaseModel):
         description="'always': reset before every episode (paper); 'if_fallen': only when a block fell "
         "(authors' code).",
     )
+    skip_satisfied_goals: bool = Field(
+        False,
+        description="Draw each episode's goal among the known goals other than its start configuration "
+        "(departure from the paper, docs/gangstr.md); False: uniform over all known goals (paper).",
+    )
     warmup_episodes: int = Field(
         10_000,
         ge=0,
@@ -103,6 +108,12 @@ class FetchTrainerConfig(BaseModel):
         "eval_direct_steps with early stop (authors).",
     )
     eval_goals_per_class: int = Field(20, ge=1, description="Evaluation goals per class (paper: 20).")
+    eval_nontrivial_per_class: int = Field(
+        40,
+        ge=0,
+        description="Attempts per class of the skill-measuring evaluation sr_nontrivial/<class>, each from "
+        "a start that does not already satisfy the goal (0: off).",
+    )
     eval_direct_steps: int = Field(200, ge=1, description="Steps of a direct evaluation (authors: 200).")
     eval_max_worlds: int = Field(256, ge=1, description="Most worlds stepped together in an evaluation.")
     network: NetworkConfig = Field(default_factory=NetworkConfig)
@@ -169,7 +180,7 @@ class FetchTrainer:
         from hme.agent.semantic_graph import SemanticGraph
         from hme.agent.value_disagreement import build_q_ensemble, candidate_q_values, vds_auxiliary
         from hme.envs.fetch_core import ACTION_DIM, observation_dim
-        from hme.rl.her import MultiCriteriaRelabeler
+        from hme.rl.her import MultiCriteriaRelabeler, goal_statistics
         from hme.rl.networks import build_actor_critic
         from hme.rl.normalizer import RunningNormalizer
         from hme.rl.replay import RolloutReplay
@@ -216,6 +227,8 @@ class FetchTrainer:
             s.replay.capacity_transitions, s.rollout_length, obs_dim, dim, ACTION_DIM, achieved_dtype=np.int8
         )
         self.sampler = MultiCriteriaRelabeler(s.n_blocks, s.her.strategy, s.her.k, s.her.reward)
+        self._goal_statistics = goal_statistics
+        self._probe: Any = None  # the fixed probe batch of q/action_gap, drawn once the replay has data
         self.memory = GoalMemory(dim, np.int8)
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
         if ensemble is not None:
@@ -228,6 +241,7 @@ class FetchTrainer:
             s.stability_window,
             PlannerSettings(s.planner, s.shortest_ratio, s.shortest_paths, s.max_path_nodes),
             s.reset_between_episodes,
+            s.skip_satisfied_goals,
         )
         self.evaluator = Evaluator(
             s.n_blocks,
@@ -239,13 +253,14 @@ class FetchTrainer:
                 s.max_path_nodes,
                 s.stability_window,
                 s.eval_max_worlds,
+                s.eval_nontrivial_per_class,
             ),
             self._make_env,
         )
         self.profile = Profile()
         self.counters = {"episodes": 0, "env_steps": 0, "updates": 0, "rollouts": 0, "warmup_episodes": 0}
         self._losses: dict[str, list[float]] = {}
-        self._epoch_rollouts = np.zeros(3, dtype=np.int64)  # rollouts, successful, stable (this epoch)
+        self._epoch_rollouts = np.zeros(4, dtype=np.int64)  # rollouts, successful, stable, goal = start
 
     def _make_env(self, worlds: int) -> Any:
         from hme.envs.vector import FetchManipulateVectorEnv
@@ -279,7 +294,9 @@ class FetchTrainer:
                 self.graph.update_from_rollouts(starts, goals, ends, batch.success, stable)
             self.replay.store(batch.obs, batch.achieved, batch.goal, batch.action)
             self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
-            self._epoch_rollouts += np.array([len(stable), batch.success.sum(), stable.sum()])
+            self._epoch_rollouts += np.array(
+                [len(stable), batch.success.sum(), stable.sum(), (starts == goals).sum()]
+            )
 
     def _cycle(self, act: Any) -> int:
         counts = self.runner.collect(
@@ -299,7 +316,8 @@ class FetchTrainer:
         with self.profile("updates"):
             for _ in range(self.settings.updates_per_cycle):
                 batch = self.sampler.sample(self.replay, self.agent.config.batch_size, self.her_rng)
-                for key, value in self.agent.update(batch).items():
+                stats = self._goal_statistics(batch)
+                for key, value in (*self.agent.update(batch).items(), *stats.items()):
                     self._losses.setdefault(key, []).append(value)
                 self.counters["updates"] += 1
         if self.competence is not None:
@@ -319,7 +337,7 @@ class FetchTrainer:
         self.runner.settle()
         losses = {key: float(np.mean(values)) for key, values in sorted(self._losses.items())}
         self._losses = {}
-        rollouts, successful, stable = self._epoch_rollouts.tolist()
+        rollouts, successful, stable, trivial = self._epoch_rollouts.tolist()
         self._epoch_rollouts[:] = 0
         c = self.counters
         metrics: dict[str, float] = {
@@ -329,11 +347,25 @@ class FetchTrainer:
             "mean_edge_sr": self.graph.mean_edge_sr(),
             "rollout_success": successful / max(rollouts, 1),
             "rollout_stable": stable / max(rollouts, 1),
+            "goals/trivial_share": trivial / max(rollouts, 1),
             **losses,
+            **self._action_gap(),
             **self.social.metrics(),
         }
         metrics.update(self.profile.take())
         return metrics
+
+    PROBE_SIZE = 256
+    """Transitions of the fixed probe batch of ``q/action_gap``."""
+
+    def _action_gap(self) -> dict[str, float]:
+        """``q/action_gap``, ``q/random_std`` and ``q/probe`` on a probe batch drawn once (its own RNG
+        stream) from the replay's first epoch of data and kept for the whole run (checkpointed)."""
+        if self._probe is None:
+            if self.replay.size == 0:
+                return {}
+            self._probe = self.sampler.sample(self.replay, self.PROBE_SIZE, _rng(self.seed, 5))
+        return self.agent.action_gap(self._probe, seed=self.seed)
 
     # -------------------------------------------------------------------------------- evaluation
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
@@ -374,6 +406,7 @@ class FetchTrainer:
             },
             "counters": dict(self.counters),
             "social": self.social.state_dict(),
+            "probe": None if self._probe is None else self._probe._asdict(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -387,6 +420,10 @@ class FetchTrainer:
             if name != "eval_rng":  # older checkpoints kept an evaluation stream, now unused
                 getattr(self, name).bit_generator.state = rng_state
         self.counters = {key: int(value) for key, value in state["counters"].items()}
+        if state.get("probe") is not None:
+            from hme.rl.her import TransitionBatch
+
+            self._probe = TransitionBatch(**state["probe"])
         if "social" in state:  # checkpoints of the individual trainer before HME was wired in have none
             self.social.load_state_dict(state["social"])
 
