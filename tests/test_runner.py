@@ -116,8 +116,16 @@ def test_corrupt_or_missing_checkpoints_give_clear_errors(tmp_path: Path) -> Non
     config = resume_config(run_dir, epochs=3)
     with pytest.raises(CheckpointError, match=r"latest.pt is corrupt or unreadable"):
         run(config, run_dir, resume=True, progress=False)
-    with pytest.raises(CheckpointError, match="is corrupt"):
+    with pytest.raises(CheckpointError, match="is corrupt") as corrupt:
         evaluate_run(run_dir)
+    periodic = sorted(p.stem for p in paths.checkpoints.glob("epoch_*.pt"))
+    assert periodic and f"--checkpoint {periodic[-1]}" in str(corrupt.value)
+    latest_only = tmp_path / "latest-only"
+    run(resolve("counter-bandit", "tiny", ["checkpoint_every=0"], epochs=1), latest_only, progress=False)
+    RunPaths(latest_only).latest.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="keeps no other checkpoint") as only:
+        evaluate_run(latest_only)
+    assert "epoch_" not in str(only.value)
     paths.latest.unlink()
     with pytest.raises(CheckpointError, match=r"latest.pt is missing although the run has progressed"):
         run(config, run_dir, resume=True, progress=False)

@@ -7,14 +7,15 @@
 ...     coverage = agent.evaluate({"goals": "oracle"})            # the oracle coverage evaluation
 ...     agent.render("agent.mp4")                                 # one goal per evaluation class
 
-:func:`render_run` is what ``hme render DIR`` calls. Rendering needs a headless OpenGL (EGL or OSMesa,
-see :mod:`hme.envs.render`).
+:func:`render_run` is what ``hme render DIR`` calls. Rendering a Fetch run needs a headless OpenGL (EGL
+or OSMesa, see :mod:`hme.envs.render`); maze runs are drawn from above with matplotlib
+(:mod:`hme.envs.maze_video`).
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -26,7 +27,7 @@ from hme.train.run_dir import RunPaths, load_checkpoint, read_config_json
 from hme.train.runner import build_trainer, check_device, evaluate_run, seed_global_rngs
 from hme.train.trainer import Trainer, TrainerContext
 
-__all__ = ["LoadedRun", "evaluate_run", "load_run", "render_run"]
+__all__ = ["LoadedRun", "default_maze_goals", "evaluate_run", "load_run", "render_run"]
 
 
 class LoadedRun:
@@ -58,7 +59,7 @@ class LoadedRun:
     def render(
         self,
         path: str | os.PathLike[str],
-        goals: np.ndarray | None = None,
+        goals: np.ndarray | Sequence[int] | None = None,
         *,
         seed: int = 0,
         width: int = 480,
@@ -67,10 +68,22 @@ class LoadedRun:
     ) -> Path:
         """Write a video (``.mp4`` or ``.gif``) of the agent pursuing ``goals`` one after the other.
 
-        Each goal starts from a fresh coplanar reset and is pursued as in the run's evaluation (through the
-        planner, or directly for ``-authors-code`` runs). ``goals``: (G, D) configurations; default one goal
-        drawn from every evaluation class. Returns the video's path.
+        Fetch runs: each goal starts from a fresh coplanar reset and is pursued as in the run's evaluation
+        (through the planner, or directly for ``-authors-code`` runs); ``goals`` are (G, D) configurations,
+        by default one drawn from every evaluation class; frames come from MuJoCo's offscreen renderer (a
+        headless OpenGL). Maze runs: ``goals`` are cell ids (default 4 cells spread over the maze), each
+        pursued from the start cell along the agent's safest path as in evaluation; frames are drawn from
+        above with matplotlib, so no OpenGL is needed. Returns the video's path.
         """
+        if self.config.kind == "maze":
+            return self._render_maze(path, goals, seed=seed, width=width, height=height, fps=fps)
+        if self.config.kind != "fetch":
+            raise TypeError(f"render supports fetch and maze runs, this run is of kind {self.config.kind!r}")
+        return self._render_fetch(path, goals, seed=seed, width=width, height=height, fps=fps)
+
+    def _render_fetch(
+        self, path: str | os.PathLike[str], goals: Any, *, seed: int, width: int, height: int, fps: int
+    ) -> Path:
         from hme.envs.render import write_video
         from hme.envs.vector import FetchManipulateVectorEnv
         from hme.goals.evaluation import sample_goals
@@ -79,8 +92,6 @@ class LoadedRun:
         from hme.train.fetch_eval import Evaluator
 
         trainer = self.trainer
-        if self.config.kind != "fetch":
-            raise TypeError(f"render supports fetch runs, this run is of kind {self.config.kind!r}")
         n_blocks = trainer.settings.n_blocks  # type: ignore[attr-defined]
         rng = np.random.default_rng(seed)
         if goals is None:
@@ -107,6 +118,48 @@ class LoadedRun:
             evaluator.pursue(goals, trainer.act_deterministic, trainer.graph, rng, Profile())  # type: ignore[attr-defined]
         finally:
             evaluator.close()
+        return write_video(path, frames, fps=fps)
+
+    def _render_maze(
+        self, path: str | os.PathLike[str], goals: Any, *, seed: int, width: int, height: int, fps: int
+    ) -> Path:
+        from hme.envs.maze import PointMazeVectorEnv
+        from hme.envs.maze_video import draw_episode_frames, record_evaluation_episodes
+        from hme.envs.render import write_video
+
+        trainer: Any = self.trainer
+        settings, layout = trainer.config, trainer.layout
+        if goals is None:
+            goals = default_maze_goals(layout.num_cells)
+        cells = [int(c) for c in np.atleast_1d(np.asarray(goals)).ravel()]
+        bad = [c for c in cells if not 1 <= c <= layout.num_cells]
+        if bad or not cells:
+            raise ValueError(
+                f"maze goals must be cell ids 1..{layout.num_cells} of {settings.maze!r}, got {cells!r}"
+            )
+        start = layout.start_cell
+        planned = trainer.graph.safest_paths_from(start)
+        paths = []
+        for cell in cells:
+            route = planned.get(cell) or [start, cell]
+            paths.append(route[1:] if len(route) > 1 else [cell])
+        env = PointMazeVectorEnv(
+            1,
+            settings.maze,
+            backend=settings.eval_backend,
+            turn_scale=settings.turn_scale,
+            success_distance=settings.train_success_distance,
+        )
+        try:
+            episodes = record_evaluation_episodes(
+                env, trainer._policy, paths, settings.rollout_steps, settings.eval_success_distance, seed
+            )
+        finally:
+            env.close()
+        known = [int(node) for node in trainer.graph.nodes]
+        frames = draw_episode_frames(
+            layout, episodes, known, width=width, height=height, title=f"epoch {self.epoch}, "
+        )
         return write_video(path, frames, fps=fps)
 
     def close(self) -> None:
@@ -148,19 +201,25 @@ def load_run(
     return LoadedRun(paths.root, config, trainer, int(state["epoch"]), checkpoint)
 
 
+def default_maze_goals(num_cells: int, count: int = 4) -> list[int]:
+    """``count`` cell ids spread evenly over a maze's numbering (which runs away from the start), the
+    last cell included: the goals ``hme render`` shows by default."""
+    return sorted({round(float(c)) for c in np.linspace(1, num_cells, count + 1)[1:]})
+
+
 def render_run(
     run_dir: str | os.PathLike[str],
     out: str | os.PathLike[str] | None = None,
     *,
     checkpoint: str = "latest",
-    goals: np.ndarray | None = None,
+    goals: np.ndarray | Sequence[int] | None = None,
     seed: int = 0,
     width: int = 480,
     height: int = 480,
     fps: int = 25,
 ) -> Path:
-    """``hme render DIR``: a video of the run's agent pursuing goals
-    (default ``DIR/videos/<checkpoint>.mp4``)."""
+    """``hme render DIR``: a video of the run's agent pursuing goals (default ``DIR/videos/<checkpoint>.mp4``;
+    ``goals`` as in :meth:`LoadedRun.render`)."""
     root = Path(run_dir)
     target = Path(out) if out is not None else root / "videos" / f"{checkpoint}.mp4"
     with load_run(root, checkpoint) as run:

@@ -15,13 +15,9 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from hme.cli.app import app
+from hme.cli.app import fail as _fail
 
 T = TypeVar("T")
-
-
-def _fail(message: str, code: int) -> typer.Exit:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    return typer.Exit(code)
 
 
 def _guarded(action: Callable[[], T]) -> T:

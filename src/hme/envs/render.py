@@ -14,7 +14,7 @@ platform once).
 
 from __future__ import annotations
 
-import ctypes.util
+import contextlib
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -24,11 +24,19 @@ import mujoco
 import numpy as np
 
 from hme.envs.fetch_scene import VIEWER_CAMERA
+from hme.envs.headless_gl import GL_BACKENDS, gl_backend, missing_library_message
 from hme.files import atomic_path
 
+__all__ = [
+    "GL_BACKENDS",
+    "OffscreenRenderer",
+    "RenderingUnavailableError",
+    "gl_backend",
+    "write_png",
+    "write_video",
+]
+
 RENDER_MODES = (None, "rgb_array")
-GL_BACKENDS = {"egl": "libegl1 libegl-mesa0", "osmesa": "libosmesa6"}
-"""Headless OpenGL backends and the Debian/Ubuntu system package each needs."""
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
 
@@ -42,35 +50,36 @@ def check_render_mode(render_mode: object) -> str | None:
     return render_mode  # type: ignore[return-value]
 
 
-def gl_backend() -> str:
-    """The headless backend: ``MUJOCO_GL`` or ``PYOPENGL_PLATFORM`` if egl/osmesa, else osmesa if
-    its library is installed, else egl."""
-    for variable in ("MUJOCO_GL", "PYOPENGL_PLATFORM"):
-        value = os.environ.get(variable, "").strip().lower()
-        if value in GL_BACKENDS:
-            return value
-    return "osmesa" if ctypes.util.find_library("OSMesa") else "egl"
-
-
 def _gl_context(backend: str, width: int, height: int) -> object:
+    if backend not in GL_BACKENDS:
+        raise ValueError(f"GL backend must be one of {sorted(GL_BACKENDS)}, got {backend!r}")
+    missing = missing_library_message(backend)
+    if missing is not None:
+        raise RenderingUnavailableError(missing)
+    context = None
     try:
         if backend == "egl":
             from mujoco.egl import GLContext
-        elif backend == "osmesa":
-            from mujoco.osmesa import GLContext
         else:
-            raise ValueError(f"GL backend must be one of {sorted(GL_BACKENDS)}, got {backend!r}")
-        context = GLContext(width, height)
+            from mujoco.osmesa import GLContext
+        # Built in two steps so that a failing __init__ leaves an object whose __del__ (free) works:
+        # otherwise Python prints "Exception ignored in GLContext.__del__" after the real error.
+        context = GLContext.__new__(GLContext)
+        context._context = None
+        context._buffer = None
+        context.__init__(width, height)
         context.make_current()
-    except ValueError:
-        raise
     except Exception as err:
-        others = ", ".join(
-            f"MUJOCO_GL={b} (apt-get install {p})" for b, p in GL_BACKENDS.items() if b != backend
-        )
+        if context is not None:
+            with contextlib.suppress(Exception):
+                context.free()
+            context._context = None
+        other = next(b for b in GL_BACKENDS if b != backend)
+        first_line = str(err).splitlines()[0] if str(err) else ""
         raise RenderingUnavailableError(
-            f"cannot create a headless OpenGL context with MUJOCO_GL={backend}: {type(err).__name__}: {err}. "
-            f"Install its system package (apt-get install {GL_BACKENDS[backend]}), or use {others}."
+            f"cannot create a headless OpenGL context with MUJOCO_GL={backend} ({type(err).__name__}: "
+            f"{first_line}); install its system package (apt-get install {GL_BACKENDS[backend]}) or use "
+            f"MUJOCO_GL={other} (apt-get install {GL_BACKENDS[other]})"
         ) from err
     return context
 

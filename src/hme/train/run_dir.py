@@ -287,6 +287,27 @@ def build_checkpoint(
     }
 
 
+def _other_checkpoints_hint(path: Path) -> str:
+    """What to do instead of loading the unreadable ``path``, given the checkpoints beside it."""
+
+    def epoch_of(candidate: Path) -> int:
+        return int(candidate.stem.removeprefix("epoch_"))
+
+    others = sorted(
+        (c for c in path.parent.glob("epoch_*.pt") if c != path and c.stem[6:].isdigit()), key=epoch_of
+    )
+    if not others:
+        return (
+            "the run keeps no other checkpoint (checkpoint_every=0 or none written yet), so it cannot be "
+            "resumed, evaluated or rendered: restart it in a new directory"
+        )
+    names = ", ".join(c.stem for c in others)
+    return (
+        f"the run cannot resume from it (restart it in a new directory), but `hme eval` and `hme render` can "
+        f"use an older checkpoint: --checkpoint {others[-1].stem} (this run has {names})"
+    )
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
     """Load a checkpoint written by :func:`save_checkpoint` (tensors on the CPU).
 
@@ -300,10 +321,10 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # torch and pickle raise many types for a truncated or foreign file
+        reason = str(exc).splitlines()[0] if str(exc) else ""
         raise CheckpointError(
-            f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__}: {exc}); the run cannot "
-            "resume from it: restart the run in a new directory, or evaluate an older epoch with "
-            "`hme eval DIR --checkpoint epoch_<k>`"
+            f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__}: {reason}); "
+            + _other_checkpoints_hint(path)
         ) from exc
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not an hme checkpoint of format {CHECKPOINT_FORMAT}")
