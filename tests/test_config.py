@@ -99,7 +99,7 @@ def test_unknown_preset_and_scale_list_the_known_ones() -> None:
     message = str(error.value)
     assert "unknown preset 'counter-bandt'" in message and "did you mean 'counter-bandit'" in message
     assert "known presets: counter-bandit" in message and "family counter-arms-<arms>" in message
-    with pytest.raises(ConfigError, match="unknown scale 'huge'; expected one of: paper, tiny"):
+    with pytest.raises(ConfigError, match="unknown scale 'huge'; expected one of: paper, small, tiny"):
         resolve("counter-bandit", "huge")
 
 

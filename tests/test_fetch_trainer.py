@@ -37,7 +37,7 @@ def _comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
     ]
 
 
-def test_presets_resolve_at_both_scales() -> None:
+def test_presets_resolve_at_every_scale() -> None:
     paper = resolve("individual", "paper")
     assert paper.trainer.n_blocks == 5 and paper.trainer.worlds == 24
     assert paper.trainer.sac.batch_size == 24 * 256 and paper.trainer.planner == "graph"
@@ -46,6 +46,26 @@ def test_presets_resolve_at_both_scales() -> None:
     assert authors.trainer.network.kind == "relation" and authors.trainer.sac.gamma == 0.98
     tiny = resolve("individual-authors-code", "tiny")
     assert tiny.trainer.n_blocks == 2 and tiny.trainer.sac.gamma == 0.98 and tiny.trainer.network.hidden == 64
+    small = resolve("hme-50", "small")
+    assert small.trainer.n_blocks == 3 and small.trainer.queries.window_episodes == 200
+    # A scale sets sizes only: every algorithmic field keeps the default of the paper scale.
+    from hme.experiments.presets_fetch import _SCALE_SIZES, AUTHORS_CODE_DEVIATIONS
+
+    size_fields = {"n_blocks", "worlds", "cycles_per_epoch", "updates_per_cycle", "network", "sac", "replay"}
+    for sizes in _SCALE_SIZES.values():
+        assert set(sizes) <= size_fields
+        assert set(sizes["network"]) == {"hidden"} and set(sizes["sac"]) == {"batch_size"}
+    small_authors = resolve("individual-authors-code", "small")
+    for field, (_, authors_value, _) in AUTHORS_CODE_DEVIATIONS.items():
+        section, _, key = field.partition(".")
+        if field in ("worlds", "sac.batch_size"):
+            continue  # sizes
+        value = getattr(getattr(small_authors.trainer, section), key) if key else getattr(
+            small_authors.trainer, section
+        )
+        assert value == authors_value, field
+    with pytest.raises(ConfigError, match="no 'small' scale"):
+        resolve("maze-four-rooms-p10", "small")
 
 
 def test_bad_trainer_key_fails_before_running() -> None:

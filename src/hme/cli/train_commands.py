@@ -43,7 +43,9 @@ def train(
     preset: Annotated[
         str | None, typer.Option("--preset", help="Condition to run (see `hme presets`).")
     ] = None,
-    scale: Annotated[str, typer.Option("--scale", help="Size: paper (default) or tiny.")] = "paper",
+    scale: Annotated[
+        str, typer.Option("--scale", help="Size: paper (default), small (Fetch) or tiny.")
+    ] = "paper",
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Run directory (default runs/<preset>-<scale>-seed<S>-<time>)."),
@@ -178,7 +180,7 @@ def sweep_command(
     ],
     seeds: Annotated[int, typer.Option("--seeds", help="Number of seeds: runs seeds 0..K-1.")],
     out: Annotated[Path, typer.Option("--out", help="Sweep directory; runs go to DIR/<preset>/seed<k>/.")],
-    scale: Annotated[str, typer.Option("--scale", help="paper or tiny.")] = "paper",
+    scale: Annotated[str, typer.Option("--scale", help="paper, small (Fetch only) or tiny.")] = "paper",
     jobs: Annotated[int, typer.Option("--jobs", help="Runs at a time (one process each).")] = 1,
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override for every run: key.sub=value (repeatable).")
@@ -232,9 +234,19 @@ def report_command(
         list[str] | None, typer.Option("--metric", help="Metric to plot and tabulate (repeatable).")
     ] = None,
     x: Annotated[str, typer.Option("--x", help="X axis of the curves (a metrics column).")] = "episodes",
+    kind: Annotated[
+        str | None,
+        typer.Option(
+            "--kind",
+            help="Report only the runs of this trainer kind (fetch or maze), into DIR/report-<kind>/; "
+            "needed when DIR mixes kinds.",
+        ),
+    ] = None,
 ) -> None:
     """Write DIR/report/: curves, a final-value table with Welch t-tests, and kind-specific figures."""
     from hme.experiments.report import write_report
 
-    path = _guarded(lambda: write_report(directory, reference=reference, metrics=metric or [], x=x))
+    path = _guarded(
+        lambda: write_report(directory, reference=reference, metrics=metric or [], x=x, kind=kind)
+    )
     typer.echo(f"report written to {path}")

@@ -27,8 +27,8 @@ from pydantic import (
 
 from hme.train.trainer import get_trainer
 
-Scale = Literal["paper", "tiny"]
-SCALES: tuple[str, ...] = ("paper", "tiny")
+Scale = Literal["paper", "small", "tiny"]
+SCALES: tuple[str, ...] = ("paper", "small", "tiny")
 Device = Literal["cpu", "cuda"]
 
 #: Fields that ``--set`` may not change: they are chosen by ``--preset`` / ``--scale``.
@@ -48,7 +48,9 @@ class RunConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     preset: str = Field(description="Name of the condition (see `hme presets`).")
-    scale: Scale = Field("paper", description="Size of the experiment: 'paper' or 'tiny' (DESIGN.md).")
+    scale: Scale = Field(
+        "paper", description="Size of the experiment: 'paper', 'small' (Fetch only) or 'tiny'."
+    )
     kind: str = Field(description="Trainer kind that runs it (e.g. 'maze', 'fetch'); set by the preset.")
     seed: int = Field(0, ge=0, description="Run seed; every RNG of the run derives from it.")
     epochs: int = Field(ge=0, description="Budget in epochs (one evaluation and one metrics row each).")

@@ -5,8 +5,11 @@ HME (paper §4.2-4.3, Table 2): ``hme-20`` .. ``hme-200`` (active queries with t
 ``hme-fixed-<percent>`` (constant query probability) and ``hme-50-authors-code``; the non-social baselines
 ``acl-lp``, ``acl-vds`` and ``go-explore-{uniform,novelty,lp,social}`` (§4.2).
 
-Each preset is a function of the scale. ``paper``: 5 blocks, the paper's networks and budget; ``tiny``:
-2 blocks, small networks, a few minutes on 2 cores (tests, demos, quick comparisons). Every difference
+Each preset is a function of the scale. ``paper``: 5 blocks, the paper's networks and budget; ``small``:
+3 blocks, the scale of the 2-core machine's longer studies (an hour or two per run); ``tiny``: 2 blocks,
+small networks, a few minutes on 2 cores (tests, demos, quick comparisons). A scale sets sizes and budgets
+only (blocks, worlds, network width, batch, updates per cycle, epochs, warm-up, replay size); every change
+of the algorithm is a trainer field whose default is the same at every scale. Every difference
 between the paper and the authors' code is one named field of the trainer section, listed in
 :data:`AUTHORS_CODE_DEVIATIONS` (and in docs/gangstr.md).
 """
@@ -52,6 +55,26 @@ _TINY = {
 }
 
 
+_SMALL = {
+    "n_blocks": 3,
+    "worlds": 8,
+    "cycles_per_epoch": 5,
+    "updates_per_cycle": 40,
+    "network": {"hidden": 128},
+    "sac": {"batch_size": 256},
+    "replay": {"capacity_transitions": 500_000},
+}
+
+_SCALE_SIZES: dict[str, dict[str, Any]] = {"tiny": _TINY, "small": _SMALL}
+"""Trainer sizes of the scales below the paper's."""
+
+SMALL_SCALE_EPOCHS = 10
+"""Default budget of the tiny and small scales (recorded studies set ``--epochs``)."""
+
+WARMUP_EPISODES_BELOW_PAPER = 40
+"""Random-action warm-up episodes of the tiny and small scales (paper: 10 000)."""
+
+
 def _paper_trainer() -> dict[str, Any]:
     return {"n_blocks": 5, "worlds": 24, "sac": {"batch_size": 24 * 256}}
 
@@ -78,8 +101,9 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
 
 def individual(scale: Scale) -> dict[str, Any]:
     """The paper's individual GANGSTR agent (Table 4, Algorithm 1)."""
-    if scale == "tiny":
-        return {"epochs": 10, "checkpoint_every": 5, "trainer": {**_TINY, "warmup_episodes": 40}}
+    if scale in _SCALE_SIZES:
+        trainer = {**_SCALE_SIZES[scale], "warmup_episodes": WARMUP_EPISODES_BELOW_PAPER}
+        return {"epochs": SMALL_SCALE_EPOCHS, "checkpoint_every": 5, "trainer": trainer}
     trainer = _paper_trainer()
     epochs = math.ceil(
         PAPER_EPISODES / (24 * 10 * 50)
@@ -90,8 +114,9 @@ def individual(scale: Scale) -> dict[str, Any]:
 def individual_authors_code(scale: Scale) -> dict[str, Any]:
     """The individual agent as the authors' released code runs it (bugs fixed)."""
     trainer = _authors_trainer()
-    if scale == "tiny":
-        return {"epochs": 10, "checkpoint_every": 5, "trainer": _merge(trainer, _TINY)}
+    if scale in _SCALE_SIZES:
+        sizes = _merge(trainer, _SCALE_SIZES[scale])
+        return {"epochs": SMALL_SCALE_EPOCHS, "checkpoint_every": 5, "trainer": sizes}
     # 2 000 episodes per epoch at W = 20 (notes §6): 125 epochs make the paper's 250 000 episodes.
     return {"epochs": PAPER_EPISODES // (20 * 2 * 50), "checkpoint_every": 5, "trainer": trainer}
 
@@ -113,13 +138,17 @@ HME_BETAS = (20, 50, 100, 200)
 TINY_WINDOW_EPISODES = 100
 """N_e at the tiny scale: a tiny epoch is about 100 episodes (4 worlds x 10 rollouts x 5 cycles / ~2)."""
 
+SMALL_WINDOW_EPISODES = 200
+"""N_e at the small scale, by the same rule (N_e = the episodes of one epoch): 8 worlds x 10 rollouts x 5
+cycles / ~2 rollouts per episode."""
+
 PAPER_WINDOW_EPISODES = 6000
 """N_e of the paper (and of the authors' code at W = 20: 150 cycles x 2 W episodes)."""
 
 
 def _with_social(base: dict[str, Any], scale: Scale, **trainer: Any) -> dict[str, Any]:
     """``base`` (an individual preset) with HME's trainer sections merged in; N_e set for the scale."""
-    window = TINY_WINDOW_EPISODES if scale == "tiny" else PAPER_WINDOW_EPISODES
+    window = {"tiny": TINY_WINDOW_EPISODES, "small": SMALL_WINDOW_EPISODES}.get(scale, PAPER_WINDOW_EPISODES)
     update = _merge({"queries": {"window_episodes": window}}, trainer)
     return {**base, "trainer": _merge(base["trainer"], update)}
 
@@ -157,7 +186,7 @@ def hme_fixed(scale: Scale, percent: str) -> dict[str, Any]:
 def hme_authors_code(scale: Scale) -> dict[str, Any]:
     """HME-50 as the authors' code runs it: its individual agent, the reward regressor as competence,
     frontier goals among all reached nodes, no social episode in the 6 free-play epochs (notes §2.4, §4)."""
-    after = 0 if scale == "tiny" else 6 * 20 * 2 * 50
+    after = 6 * 20 * 2 * 50 if scale == "paper" else 0
     return _with_social(
         individual_authors_code(scale),
         scale,

@@ -52,6 +52,10 @@ def maze_preset(scale: str, *, maze: str, percent: str) -> dict[str, Any]:
             f"unknown query percentage p{percent} in the preset name; expected one of "
             f"{', '.join(f'p{p}' for p in PERCENTS)}"
         )
+    if scale == "small":
+        raise ConfigError(
+            "maze presets have no 'small' scale (it is the 3-block Fetch scale); use --scale tiny or paper"
+        )
     trainer: dict[str, Any] = {"maze": maze, "query_probability": int(percent) / 100}
     if scale == "tiny":
         return {"epochs": 3, "checkpoint_every": 0, "trainer": {**trainer, **TINY}}
