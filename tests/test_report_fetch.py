@@ -140,3 +140,41 @@ def test_runs_without_the_fetch_columns_still_report(tmp_path: Path) -> None:
     assert table["rows"]["global_sr"]["individual"]["mean"] is None
     assert table["rows"]["social_fraction"]["individual"]["mean"] == 0.0
     assert not math.isnan(table["rows"]["social_fraction"]["individual"]["std"])
+
+
+def _write_maze_run(root: Path, p_percent: int, seed: int) -> None:
+    """A maze run directory as the runner writes it (global SR, coverage, per-cell SR)."""
+    preset = f"maze-four-rooms-p{p_percent}"
+    paths = RunPaths(root / preset / f"seed{seed}")
+    paths.root.mkdir(parents=True)
+    trainer = {"maze": "four-rooms", "query_probability": p_percent / 100}
+    write_json(
+        paths.config, {"preset": preset, "kind": "maze", "seed": seed, "scale": "tiny", "trainer": trainer}
+    )
+    metrics = MetricsFile(paths.metrics)
+    for epoch in range(3):
+        cells = {f"sr/cell{k}": float(k <= 9 * epoch) for k in range(1, 41)}
+        row = {"epoch": epoch, "episodes": 4000 * epoch, "global_sr": 0.1 * epoch + 0.01 * seed}
+        metrics.append(row | {"coverage": 0.2 * epoch, **cells})
+
+
+def test_a_folder_mixing_fetch_and_maze_runs_is_reported_one_kind_at_a_time(fetch_runs: Path) -> None:
+    _write_maze_run(fetch_runs, 0, 0)
+    for seed in (0, 1):
+        _write_maze_run(fetch_runs, 10, seed)
+    with pytest.raises(
+        ValueError, match=r"holds runs of 2 kinds.*fetch: hme-50.*--kind fetch or --kind maze"
+    ):
+        write_report(fetch_runs)
+    maze = write_report(fetch_runs, kind="maze")
+    assert maze.parent.name == "report-maze"
+    markdown = maze.read_text()
+    assert "| maze-four-rooms-p0 (reference) |" in markdown and "hme-50" not in markdown
+    assert "No t-test is possible: the reference `maze-four-rooms-p0` has a single seed" in markdown
+    other = write_report(fetch_runs, kind="maze", reference="maze-four-rooms-p10").read_text()
+    assert "No t-test for `maze-four-rooms-p0`: a single seed" in other
+    fetch = write_report(fetch_runs, kind="fetch")
+    assert fetch.parent.name == "report-fetch" and "maze" not in fetch.read_text()
+    assert "No t-test" not in fetch.read_text()  # 3 seeds each
+    with pytest.raises(ValueError, match="no 'ant' runs"):
+        write_report(fetch_runs, kind="ant")

@@ -171,7 +171,9 @@ def find_runs(root: Path) -> list[RunRecord]:
     records = []
     for config_path in sorted(root.rglob("config.json")):
         run_dir = config_path.parent
-        if REPORT_DIRNAME in run_dir.relative_to(root).parts or not (run_dir / "metrics.csv").is_file():
+        parts = run_dir.relative_to(root).parts
+        in_report = any(part == REPORT_DIRNAME or part.startswith(f"{REPORT_DIRNAME}-") for part in parts)
+        if in_report or not (run_dir / "metrics.csv").is_file():
             continue
         rows = read_metrics(run_dir / "metrics.csv")
         if not rows:
@@ -310,7 +312,21 @@ def final_table_markdown(
         if reference
         else "\nmean ± std (sample std) over seeds at the last epoch common to a preset's runs."
     )
-    return "\n".join(lines) + "\n" + note + "\n"
+    untested = single_seed_note(groups, reference)
+    return "\n".join(lines) + "\n" + note + "\n" + (f"\n{untested}" if untested else "")
+
+
+def single_seed_note(groups: Mapping[str, Sequence[RunRecord]], reference: str | None) -> str:
+    """A sentence naming the comparisons no t-test is possible for (one seed on a side), or ``""``."""
+    if reference is None or len(groups) < 2:
+        return ""
+    need = "a Welch t-test needs at least 2 seeds on each side"
+    if len(groups[reference]) < 2:
+        return f"No t-test is possible: the reference `{reference}` has a single seed ({need}).\n"
+    single = [f"`{name}`" for name, records in groups.items() if name != reference and len(records) < 2]
+    if single:
+        return f"No t-test for {', '.join(single)}: a single seed ({need}).\n"
+    return ""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -383,20 +399,53 @@ def sweep_order(root: Path) -> list[str]:
     return list(read_json(sweep_file).get("presets", [])) if sweep_file.is_file() else []
 
 
+def runs_of_kind(root: Path, runs: Sequence[RunRecord], kind: str | None) -> list[RunRecord]:
+    """The runs of ``kind``; without ``kind``, all runs, provided they are of one kind.
+
+    Runs of different kinds (a maze run and a Fetch run) have metrics that do not compare, so a folder
+    holding several kinds is refused unless ``kind`` picks one.
+    """
+    kinds: dict[str, list[str]] = {}
+    for record in runs:
+        presets = kinds.setdefault(record.kind, [])
+        if record.preset not in presets:
+            presets.append(record.preset)
+    if kind is not None:
+        if kind not in kinds:
+            raise ValueError(f"no {kind!r} runs under {root}; kinds there: {', '.join(sorted(kinds))}")
+        return [record for record in runs if record.kind == kind]
+    if len(kinds) > 1:
+        listed = "; ".join(f"{k}: {', '.join(p)}" for k, p in sorted(kinds.items()))
+        options = " or ".join(f"--kind {k}" for k in sorted(kinds))
+        raise ValueError(
+            f"{root} holds runs of {len(kinds)} kinds, whose metrics do not compare ({listed}); "
+            f"report one kind at a time with {options}"
+        )
+    return list(runs)
+
+
 def write_report(
-    root: Path, *, reference: str | None = None, metrics: Sequence[str] = (), x: str = "episodes"
+    root: Path,
+    *,
+    reference: str | None = None,
+    metrics: Sequence[str] = (),
+    x: str = "episodes",
+    kind: str | None = None,
 ) -> Path:
     """Write ``root/report/`` (figures, ``report.md``, ``summary.json``) and return the Markdown path.
 
     The reference preset of the t-tests defaults to the first preset of the sweep (``sweep.json``),
-    else the first preset found.
+    else the first preset found. A folder with runs of several kinds needs ``kind`` (one report per
+    kind, in ``root/report-<kind>/``; see :func:`runs_of_kind`).
     """
     from hme.train.run_dir import write_json
 
     root = Path(root)
-    runs = find_runs(root)
-    if not runs:
+    found = find_runs(root)
+    if not found:
         raise FileNotFoundError(f"no run directories (config.json + metrics.csv) under {root}")
+    runs = runs_of_kind(root, found, kind)
+    mixed = len({record.kind for record in found}) > 1
     groups = group_runs(runs, sweep_order(root))
     reference = reference or next(iter(groups))
     if reference not in groups:
@@ -404,7 +453,7 @@ def write_report(
             f"reference preset {reference!r} has no runs under {root}; presets: {', '.join(groups)}"
         )
     chosen = report_metrics(runs, metrics)
-    out_dir = root / REPORT_DIRNAME
+    out_dir = root / (f"{REPORT_DIRNAME}-{kind}" if mixed else REPORT_DIRNAME)
     out_dir.mkdir(parents=True, exist_ok=True)
     table = compare_final(groups, chosen, reference)
     sections = [

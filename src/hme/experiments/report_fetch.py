@@ -38,6 +38,7 @@ from hme.experiments.report import (
     format_mean_std,
     plot_curves,
     register_report_section,
+    single_seed_note,
     table_json,
 )
 from hme.goals.evaluation import CLASS_NAMES
@@ -105,7 +106,8 @@ def table2_markdown(
                 cell += f" (p={stats.p:.3g}{'*' if stats.significant else ''})"
             cells.append(cell)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    untested = single_seed_note(groups, reference)
+    return "\n".join(lines) + "\n" + (f"\n{untested}" if untested else "")
 
 
 def table2_json(table: Mapping[str, Mapping[str, FinalStats]], reference: str | None) -> dict[str, Any]:
