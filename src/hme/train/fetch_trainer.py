@@ -22,7 +22,9 @@ episodes, so the ``-authors-code`` preset sets 0). Warm-up cycles update like th
 Cycle k always collects with the weights left by cycle k-1's updates (one process, sequential), so a run is
 deterministic on the CPU: the same seed gives the same metrics, timing columns (``wall_s``,
 ``profile/*``) aside. Every RNG is a numpy Generator or torch Generator derived from the run seed and
-checkpointed.
+checkpointed. With ``loop: overlapped`` collection runs in a second thread beside the updates on a fixed
+schedule, deterministic too (:mod:`hme.train.overlap`): cycle k still collects with cycle k-1's weights, but
+its updates learn from the data up to cycle k-1.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from hme.agent.competence import CompetenceConfig
 from hme.agent.learning_progress import ActiveQueryConfig
 from hme.experiments.config import RunConfig
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
-from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile, RolloutBatch
+from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
 from hme.train.fetch_social import GoalSourceConfig, SocialConfig, SocialEpisodes
 from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
@@ -60,6 +62,12 @@ class FetchTrainerConfig(BaseModel):
         ge=1,
         description="Threads of the vector env's physics pool (None: every CPU of the process; results do "
         "not depend on it).",
+    )
+    loop: Literal["sequential", "overlapped"] = Field(
+        "sequential",
+        description="'sequential': collect, then update; 'overlapped': collection in a second thread beside "
+        "the updates, which then learn from the data up to the previous cycle (hme.train.overlap; "
+        "docs/running.md).",
     )
     rollout_length: int = Field(
         40, ge=10, description="Steps per rollout (paper 40; authors' code 200, one goal per episode)."
@@ -233,6 +241,11 @@ class FetchTrainer:
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
         if ensemble is not None:
             self.social.ensemble_q = partial(candidate_q_values, self.agent, ensemble)
+        self._overlap: Any = None  # hme.train.overlap.OverlappedLoop with loop 'overlapped'
+        if s.loop == "overlapped":
+            from hme.train.overlap import OverlappedLoop
+
+            self._overlap = OverlappedLoop(self, config.seed, ensemble)
         self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
         self.runner = EpisodeRunner(
@@ -282,9 +295,16 @@ class FetchTrainer:
         return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)
 
     # ---------------------------------------------------------------------------------- training
-    def _store(self, batch: RolloutBatch) -> None:
-        """Goal memory, semantic graph, replay and normaliser take one batched rollout."""
-        with self.profile("bookkeeping"):
+    def _store(
+        self,
+        batch: RolloutBatch,
+        staged: list[RolloutBatch] | None = None,
+        profile: Profile | None = None,
+    ) -> None:
+        """Goal memory, semantic graph, replay and normaliser take one batched rollout. With ``staged`` (the
+        overlapped loop's collector) the batch is appended there instead of going to the replay and the
+        normaliser, which :meth:`_merge` feeds at the cycle barrier."""
+        with (profile or self.profile)("bookkeeping"):
             starts, goals, ends = batch.codes()
             stable = batch.stable
             if stable.any():
@@ -292,13 +312,22 @@ class FetchTrainer:
                 self.social.observe(batch.achieved[stable, -1])
             if self.settings.planner == "graph":
                 self.graph.update_from_rollouts(starts, goals, ends, batch.success, stable)
-            self.replay.store(batch.obs, batch.achieved, batch.goal, batch.action)
-            self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
+            if staged is None:
+                self._merge(batch)
+            else:
+                staged.append(batch)
             self._epoch_rollouts += np.array(
                 [len(stable), batch.success.sum(), stable.sum(), (starts == goals).sum()]
             )
 
+    def _merge(self, batch: RolloutBatch) -> None:
+        """The replay and the observation normaliser take one batched rollout."""
+        self.replay.store(batch.obs, batch.achieved, batch.goal, batch.action)
+        self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
+
     def _cycle(self, act: Any) -> int:
+        if self._overlap is not None:
+            return int(self._overlap.cycle(act))
         counts = self.runner.collect(
             self.settings.rollouts_per_world,
             act,
@@ -310,9 +339,18 @@ class FetchTrainer:
             self.social,
             self.counters["episodes"],
         )
+        self._count(counts)
+        self._update()
+        self._update_queries()
+        return counts.episodes
+
+    def _count(self, counts: CycleCounts) -> None:
         self.counters["episodes"] += counts.episodes
         self.counters["rollouts"] += counts.rollouts
         self.counters["env_steps"] += counts.env_steps
+
+    def _update(self) -> None:
+        """The cycle's SAC updates on HER-relabelled batches of the replay."""
         with self.profile("updates"):
             for _ in range(self.settings.updates_per_cycle):
                 batch = self.sampler.sample(self.replay, self.agent.config.batch_size, self.her_rng)
@@ -320,11 +358,12 @@ class FetchTrainer:
                 for key, value in (*self.agent.update(batch).items(), *stats.items()):
                     self._losses.setdefault(key, []).append(value)
                 self.counters["updates"] += 1
+
+    def _update_queries(self) -> None:
         if self.competence is not None:
             with self.profile("bookkeeping"):
                 competence = partial(self.competence.competence, start_configuration=self._query_start)
                 self.queries.update(self.counters["episodes"], self.memory.goals, competence, self.social.rng)
-        return counts.episodes
 
     def train_epoch(self, epoch: int) -> dict[str, float]:
         """Warm-up (once, before the first cycle), then ``cycles_per_epoch`` cycles."""
@@ -407,6 +446,7 @@ class FetchTrainer:
             "counters": dict(self.counters),
             "social": self.social.state_dict(),
             "probe": None if self._probe is None else self._probe._asdict(),
+            **({} if self._overlap is None else {"overlap": self._overlap.state_dict()}),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -426,8 +466,12 @@ class FetchTrainer:
             self._probe = TransitionBatch(**state["probe"])
         if "social" in state:  # checkpoints of the individual trainer before HME was wired in have none
             self.social.load_state_dict(state["social"])
+        if self._overlap is not None and "overlap" in state:  # a sequential checkpoint has none
+            self._overlap.load_state_dict(state["overlap"])
 
     def close(self) -> None:
+        if self._overlap is not None:
+            self._overlap.close()
         self.evaluator.close()
         self.env.close()
 
