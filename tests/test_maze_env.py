@@ -137,6 +137,11 @@ def test_draw_returns_collections() -> None:
     out = layout.draw(ax, values=np.linspace(0, 1, layout.num_cells))
     assert len(out["labels"]) == 40 and len(out["cells"].get_paths()) == 40
     assert len(out["walls"].get_paths()) == 81 - 40
+    # viridis: dark at 0, light at 1, so cell numbers are white on the dark cells and black on the light ones
+    colours = [label.get_color() for label in out["labels"]]
+    assert colours[0] == "white" and colours[-1] == "black"
+    unvalued = layout.draw(ax)["labels"]
+    assert {label.get_color() for label in unvalued} == {"black"}
     with pytest.raises(ValueError, match=r"shape \(40,\)"):
         layout.draw(ax, values=np.zeros(3))
     plt.close(fig)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from hme.experiments.presets import resolve
 from hme.experiments.report import write_report
 from hme.goals.evaluation import CLASS_NAMES
 from hme.train.run_dir import MetricsFile, RunPaths, read_metrics, write_json
@@ -149,7 +150,8 @@ def _write_maze_run(root: Path, p_percent: int, seed: int) -> None:
     paths.root.mkdir(parents=True)
     trainer = {"maze": "four-rooms", "query_probability": p_percent / 100}
     write_json(
-        paths.config, {"preset": preset, "kind": "maze", "seed": seed, "scale": "tiny", "trainer": trainer}
+        paths.config,
+        {"preset": preset, "kind": "maze", "seed": seed, "scale": "tiny", "epochs": 2, "trainer": trainer},
     )
     metrics = MetricsFile(paths.metrics)
     for epoch in range(3):
@@ -171,6 +173,8 @@ def test_a_folder_mixing_fetch_and_maze_runs_is_reported_one_kind_at_a_time(fetc
     markdown = maze.read_text()
     assert "| maze-four-rooms-p0 (reference) |" in markdown and "hme-50" not in markdown
     assert "No t-test is possible: the reference `maze-four-rooms-p0` has a single seed" in markdown
+    budget = resolve("maze-four-rooms-p0", "tiny").epochs  # 2 epochs of a preset that runs more: shortened
+    assert f"| maze | tiny, shortened (2 of the preset's {budget} epochs) |" in markdown
     other = write_report(fetch_runs, kind="maze", reference="maze-four-rooms-p10").read_text()
     assert "No t-test for `maze-four-rooms-p0`: a single seed" in other
     fetch = write_report(fetch_runs, kind="fetch")

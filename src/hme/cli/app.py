@@ -10,7 +10,9 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
 )
+"""Plain help (Click's layout): Typer's rich panels print a stray ``<bool>`` type beside every flag."""
 
 
 def fail(message: str, code: int) -> typer.Exit:

@@ -1,9 +1,11 @@
-"""``hme demo``: the Four Rooms comparison of the paper's maze proof of concept, in a few minutes on 2 cores.
+"""``hme demo``: the Four Rooms comparison of the paper's maze proof of concept.
 
 Two runs side by side, one process each: ``maze-four-rooms-p10`` (the agent asks the social partner in
-10 % of its chain-cycles) and ``maze-four-rooms-p0`` (never). It prints coverage and global SR per epoch
-as the runs go, then writes the report (Figure 7, the per-cell SR heat maps and coverage curves of
-Figure 8) into the output directory and prints where.
+10 % of its chain-cycles) and ``maze-four-rooms-p0`` (never), each :data:`DEMO_EPOCHS` paper-size epochs
+(4 000 mini-episodes) of the preset's 12; :data:`MEASURED` is how long that takes. It prints coverage and
+global SR per epoch as the runs go, then writes the report (Figure 7, the per-cell SR heat maps and
+coverage curves of Figure 8) into the output directory and prints where. The report marks the runs'
+scale ``paper, shortened``: paper-size epochs, a shorter budget.
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ from typing import Annotated
 import typer
 
 from hme.cli.app import app
+
+DEMO_EPOCHS = 6
+MEASURED = "about 80 s on an idle 2-core machine"
+"""The demo's wall time at the default 6 epochs, measured from a clean clone (README)."""
 
 DEMO_PRESETS: tuple[tuple[str, str], ...] = (
     ("maze-four-rooms-p10", "p = 10 %"),
@@ -47,8 +53,11 @@ def _new_rows(path: Path, seen: int) -> list[dict[str, float]]:
 @app.command("demo")
 def demo(
     epochs: Annotated[
-        int, typer.Option(min=1, help="Epochs of 4 000 mini-episodes per run (~10-40 s each).")
-    ] = 6,
+        int,
+        typer.Option(
+            min=1, help=f"Epochs of 4 000 mini-episodes per run (the default {DEMO_EPOCHS}: {MEASURED})."
+        ),
+    ] = DEMO_EPOCHS,
     seed: Annotated[int, typer.Option(min=0, help="Seed of both runs.")] = 0,
     out: Annotated[
         Path | None, typer.Option(help="Output directory (default runs/demo-<timestamp>).")
@@ -67,8 +76,9 @@ def demo(
         )
     root.mkdir(parents=True, exist_ok=True)
     typer.echo(
-        f"Four Rooms, {epochs} epochs of 4 000 mini-episodes, seed {seed}: "
+        f"Four Rooms, {epochs} paper-size epochs of 4 000 mini-episodes, seed {seed}: "
         + " vs ".join(label for _, label in DEMO_PRESETS)
+        + (f" ({MEASURED})" if epochs == DEMO_EPOCHS else "")
     )
     start = time.perf_counter()
     seen = dict.fromkeys([preset for preset, _ in DEMO_PRESETS], 0)

@@ -355,7 +355,8 @@ class MazeLayout:
             values: optional per-cell values (length ``num_cells``, cell ``k`` at index ``k - 1``, NaN for
                 "no value") coloured with ``cmap`` between ``vmin`` and ``vmax``: a heat map (e.g. per-cell
                 SR). Without it, free cells are drawn light blue.
-            label_cells: write each cell's id at its centre.
+            label_cells: write each cell's id at its centre (white on dark cells of a heat map, so it stays
+                readable).
 
         Returns:
             ``{"walls": PatchCollection, "cells": PatchCollection, "labels": [Text, ...]}`` so callers can
@@ -389,8 +390,15 @@ class MazeLayout:
         ax.add_collection(cells)
         labels = []
         if label_cells:
+            colours = ["black"] * self.num_cells
+            if values is not None:  # white numbers on dark cells (relative luminance below 0.5)
+                rgba = cells.to_rgba(np.ma.masked_invalid(vals))
+                luminance = rgba[:, :3] @ np.array([0.2126, 0.7152, 0.0722])
+                colours = ["white" if lum < 0.5 else "black" for lum in luminance]
             for k, (x, y) in enumerate(self.centres, start=1):
-                labels.append(ax.text(x, y, str(k), ha="center", va="center", fontsize=fontsize))
+                labels.append(
+                    ax.text(x, y, str(k), ha="center", va="center", fontsize=fontsize, color=colours[k - 1])
+                )
         xmin, xmax, ymin, ymax = self.extent
         ax.set_xlim(xmin, xmax)
         ax.set_ylim(ymin, ymax)

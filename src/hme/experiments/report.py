@@ -492,6 +492,23 @@ def _kind_sections(
     return sections
 
 
+def scale_label(record: RunRecord) -> str:
+    """The run's scale, marked ``shortened`` when its budget is below the preset's at that scale (e.g.
+    ``hme demo``'s 6 paper-size epochs of a preset that runs 12): the sizes are the scale's, the budget
+    is not."""
+    from hme.experiments.config import ConfigError
+    from hme.experiments.presets import resolve
+
+    budget = record.config.get("epochs")
+    try:
+        preset_budget = resolve(record.preset, record.scale).epochs
+    except (ConfigError, ValueError, TypeError):
+        return record.scale
+    if isinstance(budget, int) and budget < preset_budget:
+        return f"{record.scale}, shortened ({budget} of the preset's {preset_budget} epochs)"
+    return record.scale
+
+
 def _runs_markdown(root: Path, groups: Mapping[str, Sequence[RunRecord]]) -> str:
     lines = ["| preset | kind | scale | seeds | epochs | directories |", "|---|---|---|---|---|---|"]
     for name, records in groups.items():
@@ -499,7 +516,8 @@ def _runs_markdown(root: Path, groups: Mapping[str, Sequence[RunRecord]]) -> str
         epochs = sorted({int(r.columns["epoch"][-1]) for r in records})
         span = str(epochs[0]) if len(epochs) == 1 else f"{epochs[0]}–{epochs[-1]}"
         dirs = ", ".join(f"`{r.path.relative_to(root).as_posix() or '.'}`" for r in records)
-        lines.append(f"| {name} | {records[0].kind} | {records[0].scale} | {seeds} | {span} | {dirs} |")
+        scales = " / ".join(dict.fromkeys(scale_label(r) for r in records))
+        lines.append(f"| {name} | {records[0].kind} | {scales} | {seeds} | {span} | {dirs} |")
     return "\n".join(lines) + "\n"
 
 
