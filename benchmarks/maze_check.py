@@ -1,4 +1,4 @@
-"""THE maze check of issue 6 (mazes.md §5.3, check M1) and the numpy -> MuJoCo transfer check.
+"""The maze check M1 (docs/mazes.md §5.3), "first room vs whole maze", and the numpy -> MuJoCo transfer check.
 
 Four Rooms, p = 0 vs p = 0.1, 3 seeds each, 10 epochs of 4 000 mini-episodes (preset
 ``maze-four-rooms-p0`` / ``-p10``, paper scale), two runs at a time (one per core). Pass if
@@ -160,7 +160,7 @@ def write_results(root: Path, runs, walls, total_wall, loads, verdict, transfer)
     }
     (RESULTS / "maze_check.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     lines = [
-        "# Maze check M1 (issue 6): Four Rooms, p = 0 vs p = 0.1, 3 seeds, 10 epochs of 4 000 mini-episodes",
+        "# Maze check M1: Four Rooms, p = 0 vs p = 0.1, 3 seeds, 10 epochs of 4 000 mini-episodes",
         "",
         "Command: `python benchmarks/maze_check.py` (presets `maze-four-rooms-p0` / `maze-four-rooms-p10`, "
         "scale paper, numpy backend, two runs at a time).",

@@ -91,8 +91,8 @@ def test_preset_resolves_at_both_scales(scale: str) -> None:
 
 
 def test_td_targets_carry_the_reward_and_the_targets_follow_by_polyak() -> None:
-    """The authors' VDS loss had no reward and frozen targets (notes §8): here each member learns
-    r + gamma (min Q'_i + soft term), so with gamma = 0 every member's value goes to the reward."""
+    """The authors' VDS loss had no reward and frozen targets (docs/authors_code.md §8): here each member
+    learns r + gamma (min Q'_i + soft term), so with gamma = 0 every member's value goes to the reward."""
     ensemble = _ensemble(interval=2)
     optimizer = torch.optim.Adam([p for p in ensemble.parameters() if p.requires_grad], lr=1e-2)
     batch = _tensor_batch(np.random.default_rng(0), 64, reward=3.0)

@@ -22,7 +22,7 @@ ENV_ID = "hme/FetchManipulate-v0"
 
 
 def reference_configuration(pos: np.ndarray) -> np.ndarray:
-    """The configuration by its definition (authors_code_notes §1.5), one pair at a time."""
+    """The configuration by its definition (docs/authors_code.md §1.5), one pair at a time."""
     n = len(pos)
     close = [
         1.0 if np.linalg.norm(pos[i] - pos[j]) < 0.09 else -1.0

@@ -255,7 +255,8 @@ def edge_code_pairs(space: GoalSpace) -> set[tuple[int, int]]:
 
 
 def test_facts_of_the_authors_graphs(spaces: dict[tuple[str, int], GoalSpace]) -> None:
-    """Shipped oracle: root degree 30, BFS depth 6; minimal is a sub-graph of the oracle (notes §2.1)."""
+    """Shipped oracle: root degree 30, BFS depth 6; minimal is a sub-graph of the oracle
+    (docs/authors_code.md §2.1)."""
     oracle, wl, minimal = spaces["oracle", 5], spaces["oracle-wl", 5], spaces["minimal", 5]
     coplanar = Configuration.coplanar(5)
     for space in (oracle, wl):

@@ -1,4 +1,4 @@
-"""Point mazes: layouts and numbering (vs shared/reference/mazes.md), collision, backends, gymnasium API."""
+"""Point mazes: layouts and numbering (vs docs/mazes.md), collision, backends, gymnasium API."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ from hme.envs.maze import (
 )
 from hme.envs.maze_layouts import CELL_SIZE, MAZE_NAMES, NO_CELL, MazeLayout, get_layout
 
-# Four Rooms cell numbers as drawn in mazes.md §1.2 (y up; '#' = wall), top line = top border.
+# Four Rooms cell numbers as drawn in docs/mazes.md §1.2 (y up; '#' = wall), top line = top border.
 FOUR_ROOMS_FIGURE = """
   #  #  #  #  #  #  #  #  #
   # 35 36 37  # 38 39 40  #
@@ -77,11 +77,11 @@ def test_four_rooms_first_room_and_doorways() -> None:
 
 
 def test_other_reference_spot_checks() -> None:
-    # Bottleneck: the pilot's p = 0 agent stays in the 3 x 3 first room plus its doorway, cell 13.
+    # Bottleneck: the first room a p = 0 agent stays in (docs/mazes.md §5.1, claim 5) is 3 x 3, doorway 13.
     bottleneck = get_layout("bottleneck")
     room = {1, 2, 3, 10, 11, 12} | {int(bottleneck.cell_of(np.array([x, 8.0]))) for x in (0.0, 4.0, 8.0)}
     assert set(nx.node_boundary(bottleneck.cell_graph, room)) == {13}
-    # "Longest shortest path" quoted in mazes.md: steps from the start cell to the farthest cell.
+    # The "farthest cell from the start" column of docs/mazes.md: steps from the start cell to the farthest.
     for name, steps in (("bottleneck", 19), ("hard", 31)):
         lengths = nx.single_source_shortest_path_length(get_layout(name).cell_graph, 1)
         assert max(lengths.values()) == steps
@@ -283,7 +283,7 @@ def test_mujoco_model_is_point_xml_plus_wall_boxes() -> None:
 
     layout = get_layout("four-rooms")
     model = build_point_maze_model(layout)
-    assert (model.nq, model.nv, model.nu, model.ngeom) == (3, 3, 2, 44)  # mazes.md §4
+    assert (model.nq, model.nv, model.nu, model.ngeom) == (3, 3, 2, 44)  # docs/mazes.md §4
     assert model.opt.timestep == TIMESTEP and model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     wall = model.geom(f"block_{layout.wall_rowcol[0][0]}_{layout.wall_rowcol[0][1]}")
     assert np.allclose(wall.size, [2, 2, 1]) and wall.contype == 1 and wall.conaffinity == 1

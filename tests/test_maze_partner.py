@@ -1,4 +1,4 @@
-"""The maze social partner (mazes.md §2.3) on hand-built agent graphs."""
+"""The maze social partner (docs/mazes.md §2.3) on hand-built agent graphs."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def test_implements_the_social_partner_protocol() -> None:
 def test_goal_space_is_the_cell_graph() -> None:
     space = maze_goal_space(get_layout("four-rooms"))
     assert space.n_nodes == 40 and space.kind == "integer" and not space.directed
-    assert sorted(space.successors(1)) == [2, 7]  # cell 1's 4-neighbours (mazes.md §1.2 numbering)
+    assert sorted(space.successors(1)) == [2, 7]  # cell 1's 4-neighbours (docs/mazes.md §1.2 numbering)
     assert sorted(space.successors(10)) == [9, 11]  # the doorway between the two bottom rooms
 
 

@@ -1,9 +1,9 @@
 """The competence estimator of active queries and of the LP baselines: how well does the agent reach a goal?
 
-A relation network over the ordered block pairs (i, j), built from the pieces of
-:mod:`hme.rl.networks` (the authors' ``RnGoalValue``, notes §4.3): per edge the four pair predicates
-[close(i, j), above(i, j), on_table(min), on_table(max)] of the achieved configuration and of the goal,
-and one-hot codes of i and j; two edge MLPs, self-attention over edges, sum, readout to one number.
+A relation network over the ordered block pairs (i, j), built from the pieces of :mod:`hme.rl.networks`
+(the authors' ``RnGoalValue``, docs/authors_code.md §4.3): per edge the four pair predicates [close(i, j),
+above(i, j), on_table(min), on_table(max)] of the achieved configuration and of the goal, and one-hot
+codes of i and j; two edge MLPs, self-attention over edges, sum, readout to one number.
 
 Two targets, a config choice (:class:`CompetenceTarget`):
 
@@ -16,8 +16,8 @@ Training uses the sampled transition's achieved configuration ag_t and the rollo
 (the anchor, never the HER-relabelled one); the label comes from the rollout's last achieved
 configuration. Queries are batched: ``competence(goals, start)`` evaluates every goal from one start
 configuration. The authors queried from ag = all -1, on_table included: a state with no block on
-the table, which cannot occur (notes §10.7). We query from the coplanar start configuration, the one
-every episode starts from (:func:`start_configuration`).
+the table, which cannot occur (docs/authors_code.md §10.7). We query from the coplanar start
+configuration, the one every episode starts from (:func:`start_configuration`).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class CompetenceConfig(BaseModel):
 
 def start_configuration(n_blocks: int) -> np.ndarray:
     """The coplanar start (every block on the table, nothing close or stacked), int8 (D,): where
-    competence is queried (the authors' all -1 start is impossible, notes §10.7)."""
+    competence is queried (the authors' all -1 start is impossible, docs/authors_code.md §10.7)."""
     return Configuration.coplanar(n_blocks).to_array()
 
 

@@ -7,11 +7,11 @@ they return insertion indices into the agent's :class:`~hme.agent.goal_memory.Go
 * ``acl-lp`` (paper, after Colas et al. 2019): for each goal to pick, sample ``n_candidates`` = 50 known
   goals uniformly and take the one with the highest absolute learning progress (ties uniformly). The
   authors' code instead drew uniformly among the 50 *lowest-competence* goals and computed no LP
-  (notes §8): a different mechanism, not reproduced here.
+  (docs/authors_code.md §8): a different mechanism, not reproduced here.
 * ``acl-vds`` (paper, after Zhang et al. 2020): sample ``n_candidates`` = 1000 known goals uniformly,
   score each by the disagreement (std) of an ensemble of 3 Q-networks, and sample goals from the
   softmax of the scores at a temperature. (The authors sampled proportionally to the variance of
-  never-updated target heads, notes §8.)
+  never-updated target heads, docs/authors_code.md §8.)
 * Go-Explore stepping stones (§4.2): ``uniform`` among known goals; ``novelty``: uniform among the
   ``novelty_pool`` least visited goals (1 = strictly the least visited; the authors used 50);
   ``lp``: the ``acl-lp`` choice; ``social``: the social partner's frontier goal.

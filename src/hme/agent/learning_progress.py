@@ -47,8 +47,8 @@ class LPAggregate(StrEnum):
 
 
 class ActiveQueryConfig(BaseModel):
-    """When the agent asks the social partner (paper §3.3, eq. 1; notes §4.4). ``beta = inf`` is allowed
-    and written to JSON as ``Infinity``."""
+    """When the agent asks the social partner (paper §3.3, eq. 1; docs/authors_code.md §4.4). ``beta = inf``
+    is allowed and written to JSON as ``Infinity``."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, ser_json_inf_nan="constants")
 

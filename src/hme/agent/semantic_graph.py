@@ -5,8 +5,8 @@ directed edge u -> v carries the agent's estimated success rate (SR) of going fr
 an exponential moving average of rollout outcomes. The planner turns a long-term goal into a path of
 sub-goals, either the safest path (maximal product of SRs) or one of the k paths with fewest hops.
 
-Edge rules (authors_code_notes.md §3.2, GANGSTR ``AgentNetwork.update``; the same in the maze code,
-mazes.md §2.2), applied by :meth:`SemanticGraph.update_from_rollouts` to every rollout that ended stably,
+Edge rules (docs/authors_code.md §3.2, GANGSTR ``AgentNetwork.update``; the same in the maze code,
+docs/mazes.md §2.2), applied by :meth:`SemanticGraph.update_from_rollouts` to every rollout that ended stably,
 with start = first achieved configuration, end = last achieved configuration, goal = the rollout's goal:
 
 1. Create the nodes start and end (in that order, rollout by rollout).
@@ -23,8 +23,8 @@ it, not only an earlier one, which makes the result independent of the order of 
 
 Not implemented (GANGSTR code options the paper does not describe): ``one_object_edge`` (edges only between
 configurations whose changed predicates share an object) and ``unordered_edge`` (one SR shared by all
-permutation-equivalent edges). The authors' HME code builds no edges at all (notes §0.3, §3.1): the
-``-authors-code`` presets pursue goals directly and do not use this planner.
+permutation-equivalent edges). The authors' HME code builds no edges at all (docs/authors_code.md §0.3,
+§3.1): the ``-authors-code`` presets pursue goals directly and do not use this planner.
 
 Edge weight = -log(clamp(SR, eps, 1 - eps)) with eps the float64 machine epsilon, as GANGSTR.
 
@@ -58,7 +58,8 @@ SHORTEST_RATIO = 0.5
 """Probability of planning with one of the k shortest paths rather than the safest (Table 4; GANGSTR
 ``rollout_distance_ratio``)."""
 MAX_PATH_NODES = 10
-"""Longest planned path, start included (paper; GANGSTR ``max_path_len``). Mazes use 100 (mazes.md §2.4)."""
+"""Longest planned path, start included (paper; GANGSTR ``max_path_len``); mazes use 100 (docs/mazes.md
+§2.4)."""
 SHORTEST_CUTOFF = 10
 """The k-shortest search keeps only paths of fewer than this many nodes (GANGSTR ``k_shortest_path``)."""
 SR_EPS = float(np.finfo(np.float64).eps)

@@ -6,13 +6,13 @@ configurations, such as a block passing through "above" while it falls.
 
 Sources:
 
-* authors' ``GoalSampler`` (authors_code_notes.md §1.7): ``ag[-1]`` equals each of the last 10 ``ag`` entries,
+* authors' ``GoalSampler`` (docs/authors_code.md §1.7): ``ag[-1]`` equals each of the last 10 ``ag`` entries,
   i.e. ``ag[-10:]`` all identical. That is :data:`STABILITY_WINDOW` and the default here.
 * The authors' ``AgentGraph`` (the social partner's model of the agent) and GANGSTR's graph test ``ag[1] ==
-  ag[0], ..., ag[9] == ag[8]``: the **first** 10 entries, because of a negative-index slip (notes §1.7,
-  §10.2). That is a bug: it records almost every episode end as known, mid-air configurations included. hme
-  uses the last entries everywhere.
-* Mazes (mazes.md §2.2): a mini-episode is stable if its last two achieved cells are equal: ``window=2``.
+  ag[0], ..., ag[9] == ag[8]``: the **first** 10 entries, because of a negative-index slip
+  (docs/authors_code.md §1.7, §10.2). That is a bug: it records almost every episode end as known, mid-air
+  configurations included. hme uses the last entries everywhere.
+* Mazes (docs/mazes.md §2.2): a mini-episode is stable if its last two achieved cells are equal: ``window=2``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ STABILITY_WINDOW = 10
 """Number of final achieved goals that must be identical (authors' GoalSampler)."""
 
 MAZE_STABILITY_WINDOW = 2
-"""Mazes: the last two achieved cells must be equal (mazes.md §2.2)."""
+"""Mazes: the last two achieved cells must be equal (docs/mazes.md §2.2)."""
 
 
 def reached_stably(achieved: np.ndarray, window: int = STABILITY_WINDOW) -> np.ndarray:

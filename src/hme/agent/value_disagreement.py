@@ -10,7 +10,7 @@ by TD on the agent's batches, with the agent's reward and policy, as its critic 
 heads; member i's value is min(q1_i, q2_i). They are trained as a SAC auxiliary (:func:`vds_auxiliary`),
 so the agent's optimiser steps and checkpoints them. The authors instead put three heads on the detached
 critic embedding, trained towards hard-copied targets that were never updated, with no reward and no
-discount (notes §8): a bug, not reproduced.
+discount (docs/authors_code.md §8): a bug, not reproduced.
 
 Goal choice (:func:`candidate_q_values`): every member's Q at (the episode's start observation, a
 candidate goal, the deterministic action tanh(mean) of pi there), for all worlds x candidates in one

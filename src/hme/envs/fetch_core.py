@@ -4,7 +4,7 @@ Every function takes ``(K, ...)`` arrays: the single env passes K = 1 views of i
 vector env the live views of a ``mujoco.batch.Batch``. Both envs therefore share one action, one
 observation and one reset code path and cannot drift apart.
 
-Physics follows the authors' env (authors_code_notes §1.2–1.4): clip the action, set each finger
+Physics follows the authors' env (docs/authors_code.md §1.2–1.4): clip the action, set each finger
 target to its qpos + ``a[3]``, move the mocap to the gripper pose + ``0.05 a[:3]`` with the fixed
 rotation quaternion added as a delta, then 20 substeps. Observations are read after ``mj_step``, so
 positions and orientations are one substep stale, exactly as in mujoco_py and gymnasium-robotics.
@@ -38,7 +38,7 @@ _EPS4 = np.finfo(np.float64).eps * 4.0
 
 
 def observation_dim(n_blocks: int) -> int:
-    """10 body dims + 15 per block (authors_code_notes §1.3)."""
+    """10 body dims + 15 per block (docs/authors_code.md §1.3)."""
     return BODY_DIM + BLOCK_DIM * n_blocks
 
 
@@ -129,7 +129,7 @@ def block_positions(world: WorldArrays, ids: SceneIds) -> np.ndarray:
 
 
 def observe(world: WorldArrays, ids: SceneIds) -> np.ndarray:
-    """The authors' observation ``(K, 10 + 15 N)`` in float32 (authors_code_notes §1.3).
+    """The authors' observation ``(K, 10 + 15 N)`` in float32 (docs/authors_code.md §1.3).
 
     Body: grip position, finger positions (right, left), grip velocity * dt, finger velocities * dt.
     Block i at ``10 + 15 i``: position, euler angles, angular velocity * dt, linear velocity * dt

@@ -42,7 +42,7 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
     """A Fetch arm facing N coloured blocks on a table; goals are semantic configurations.
 
     Description:
-        The authors' Fetch Manipulate (authors_code_notes §1; paper §4.1) on mujoco 4 and gymnasium 1.
+        The authors' Fetch Manipulate (docs/authors_code.md §1; paper §4.1) on mujoco 4 and gymnasium 1.
         The agent moves the gripper and opens/closes the fingers; a goal is a configuration of the
         ``close``, ``above`` and ``on_table`` predicates (layout in :mod:`hme.semantics.layout`).
 

@@ -5,7 +5,7 @@ package (``gymnasium_robotics/envs/assets/fetch/{robot,shared}.xml`` and the mes
 ``assets/stls/fetch``; Copyright (c) 2022 Farama Foundation, MIT licence; the Fetch model is based
 on the models provided by Fetch Robotics and was adapted by OpenAI). The assets are read in place,
 never copied. Around the robot this module adds what the authors' ``stack5.xml`` holds
-(authors_code_notes §1.1): a table at (1.3, 0.75, 0.2) with half-sizes (0.25, 0.35, 0.2), N cubes
+(docs/authors_code.md §1.1): a table at (1.3, 0.75, 0.2) with half-sizes (0.25, 0.35, 0.2), N cubes
 of 5 cm and mass 2 on free joints (damping 0.01, condim 3, one site at each centre), the two finger
 position actuators (kp 30000, ctrlrange [0, 0.2]) and a 2 ms timestep.
 
@@ -15,7 +15,8 @@ Two edits make mujoco 4.0 reproduce the authors' mujoco_py 2.1 dynamics:
   unlimited; since 3.0 it is limited (``autolimits``). The authors ran with the 7 joints of
   :data:`UNLIMITED_JOINTS` unlimited. Limited, the torso starts below its range (qpos 0 < 0.0386)
   and creeps up ~1.3 cm per 100 steps, and the arm hits limits it never hit in their runs
-  (env_feasibility.md §1). gymnasium-robotics marks them ``limited="true"``; we set them unlimited.
+  (docs/fetch_manipulate.md, "Physics choices"). gymnasium-robotics marks them ``limited="true"``; we set
+  them unlimited.
 * **Mocap weld pose.** The weld's ``relpose`` is set to the identity in the spec, which puts
   relpos = 0 and relquat = (1, 0, 0, 0) in ``eq_data[i, 3:10]`` of the (now 12-wide) row, as the
   authors' ``reset_mocap_welds`` did in the 7-wide row of MuJoCo 2.1. Done in the spec, it survives

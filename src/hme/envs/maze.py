@@ -1,6 +1,6 @@
 """Point mazes (paper Appendix A.1): the mujoco-maze point agent on two backends behind one interface.
 
-The agent is mujoco-maze's point as HMEpp uses it (``shared/reference/mazes.md`` §1.3): an action
+The agent is mujoco-maze's point as HMEpp uses it (docs/mazes.md §1.3): an action
 ``a = (forward, turn)`` in ``[-1, 1]²`` turns the heading by ``turn_scale · a[1]`` rad (wrapped once by
 2π) and then *teleports* the point ``a[0]`` units along the new heading; a physics step follows; then a
 manual segment-vs-wall collision (radius 0.4, restitution 0.8) moves the point back out of any wall it
@@ -17,7 +17,7 @@ Backends (``backend=``):
   radius allows) and the small position/heading drift they cause (one-step |Δxy| mean ≈ 2e-3 vs numpy).
 
 Velocity observations (``velocity_obs=``, dims 3-5 of the observation) — the choice that decides whether a
-policy transfers between backends (mazes.md §4: a numpy-trained policy fed MuJoCo's contact velocities
+policy transfers between backends (docs/mazes.md §4: a numpy-trained policy fed MuJoCo's contact velocities
 dropped from 40/40 to 1/40 cells):
 
 - ``"zero"`` (default): always 0 on both backends, so observations are identical functions of the state.
@@ -26,8 +26,8 @@ dropped from 40/40 to 1/40 cells):
 - ``"physics"``: MuJoCo's joint velocities, as HMEpp observed them (``"mujoco"`` backend only): for runs
   that train and evaluate on MuJoCo.
 
-Thresholds (mazes.md §1.4; the paper's "δ = 1 cm" matches none of them): ``TRAIN_SUCCESS_DISTANCE`` 0.9 for
-the HER/training reward and this env's ``reward``/``is_success``; *same cell* for the semantic graph
+Thresholds (docs/mazes.md §1.4; the paper's "δ = 1 cm" matches none of them): ``TRAIN_SUCCESS_DISTANCE``
+0.9 for the HER/training reward and this env's ``reward``/``is_success``; *same cell* for the semantic graph
 (``info["same_cell"]``); ``EVAL_SUCCESS_DISTANCE`` 1.99 from the final cell centre for evaluation.
 
 Episodes never end by themselves (``terminated``/``truncated`` are always False): the protocol runs
@@ -291,7 +291,7 @@ def point_move(qpos: np.ndarray, forward: np.ndarray, turn: np.ndarray) -> tuple
 
 
 class NumpyPointBackend:
-    """Batched point kinematics without physics: exact walls, no velocities (mazes.md §4)."""
+    """Batched point kinematics without physics: exact walls, no velocities (docs/mazes.md §4)."""
 
     name = "numpy"
 

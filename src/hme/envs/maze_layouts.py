@@ -1,6 +1,6 @@
 """Point-maze layouts as data: grids, cell numbering, the cell graph, wall segments and drawing.
 
-The grids are HMEpp's ``env/maze_task.py`` layouts (``shared/reference/mazes.md`` §1.2), printed in the
+The grids are HMEpp's ``env/maze_task.py`` layouts (docs/mazes.md §1.2), printed in the
 code's list order: row ``i`` of the list sits at world ``y = (i - i_R) * s`` and column ``j`` at
 ``x = (j - j_R) * s`` with ``s = CELL_SIZE = 4`` and ``(i_R, j_R)`` the start cell ``R``, so the start
 cell centre is the origin. Printed top-down, the grids are therefore upside down relative to the paper's
@@ -35,7 +35,7 @@ NO_CELL = 0
 
 WALL, FREE, START = "#", ".", "R"
 
-# HMEpp env/maze_task.py (mazes.md §1.2), list order: first line = grid row 0 = the border at y = -4.
+# HMEpp env/maze_task.py (docs/mazes.md §1.2), list order: first line = grid row 0 = the border at y = -4.
 GRIDS: dict[str, tuple[str, ...]] = {
     "corridor": (
         "#########",
@@ -120,7 +120,7 @@ HMEPP_ENV_IDS: dict[str, str] = {
     "hard": "PointHard-v1",
     "intermediate": "PointIntermediate-v1",
 }
-"""The authors' gym ids for each maze (mazes.md §0), for cross-referencing logs."""
+"""The authors' gym ids for each maze (docs/mazes.md §0), for cross-referencing logs."""
 
 # mujoco-maze CollisionDetector.NEIGHBORS as (dx, dy): the order segments are created in, which decides
 # ties between equally near crossings.
@@ -280,7 +280,7 @@ class MazeLayout:
         """Frozen undirected graph over cell ids; an edge joins 4-neighbour free cells.
 
         Node attributes: ``xy`` (centre) and ``rowcol`` (grid square). This is the social partner's
-        oracle knowledge (mazes.md §2.1, edges both ways) and the planner's map. Copy it with
+        oracle knowledge (docs/mazes.md §2.1, edges both ways) and the planner's map. Copy it with
         ``nx.Graph(layout.cell_graph)`` (or ``.to_directed()``) to get a mutable graph.
         """
         graph = nx.Graph(name=self.name)

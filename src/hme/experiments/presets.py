@@ -1,7 +1,7 @@
 """The preset registry: named conditions of the paper, and families of them, resolved into run configs.
 
 A **preset** names a condition (``individual``, ``hme-50``, ``maze-four-rooms-p10``); a **scale**
-names a size (``paper`` or ``tiny``), orthogonal to presets (DESIGN.md). A preset's *builder* takes
+names a size (``paper`` or ``tiny``), orthogonal to presets (docs/design.md). A preset's *builder* takes
 the scale and returns the values the preset fixes: a partial run config, i.e. the ``trainer``
 section plus any run-level field (``epochs`` is required; ``checkpoint_every``, ...)::
 

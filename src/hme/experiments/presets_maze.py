@@ -4,8 +4,8 @@
 100 (the paper's SP 0 %, 1 %, 10 %, 100 %). Scales:
 
 * ``paper``: HMEpp's epoch (8 chains x 50 mini-episodes x 10 cycles = 4 000 mini-episodes of 20 steps,
-  30 updates of batch 256 per cycle), run for the epochs of :data:`PAPER_EPOCHS` (the pilot's curves
-  saturate by then, mazes.md §5.2; the authors ran 200 epochs).
+  30 updates of batch 256 per cycle), run for the epochs of :data:`PAPER_EPOCHS` (coverage and SR
+  saturate by then, docs/mazes.md §5.2; the authors ran 200 epochs).
 * ``tiny``: the same protocol with fewer and shorter cycles and a smaller network, for tests and demos
   of the plumbing (4 chains x 10 mini-episodes x 3 cycles per epoch).
 """

@@ -1,4 +1,4 @@
-"""Generators of the social partner's goal spaces (paper A.2; authors_code_notes §2.2, §11.2).
+"""Generators of the social partner's goal spaces (paper A.2; docs/authors_code.md §2.2, §11.2).
 
 * **oracle**: a simplified 3-D grid world. Blocks start far apart on the floor; a move takes a top
   block (nothing above it) and drops it on one of 4 x 36 cells; it falls until it lands on the floor

@@ -1,9 +1,9 @@
 """The maze social partner (paper A.1; HMEpp ``Teacher``, strategy 4 "Frontier and n Beyonds").
 
 The partner knows the maze's cell graph (its oracle :class:`~hme.goals.spaces.GoalSpace`, 4-neighbour
-cells, both directions; mazes.md §2.1) and watches the agent's semantic graph. Unlike the Fetch partner
+cells, both directions; docs/mazes.md §2.1) and watches the agent's semantic graph. Unlike the Fetch partner
 (:class:`~hme.goals.partner.SimulatedSocialPartner`, whose stepping stones are defined on reached *goals*),
-the maze partner reads the agent's *edges* (mazes.md §2.3):
+the maze partner reads the agent's *edges* (docs/mazes.md §2.3):
 
 * **Stepping stone**: an agent node with an oracle neighbour ``n`` and no agent edge ``node -> n``.
 * **Terminal node**: an agent node that is no node's predecessor on the safest-path tree from the start.

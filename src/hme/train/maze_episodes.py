@@ -1,6 +1,6 @@
 """Vectorised maze episodes: K chains of 20-step mini-episodes in lockstep, and the per-cell evaluation.
 
-The protocol (mazes.md §2.3-§2.5, §3.2) is a small state machine per chain, run between mini-episodes in
+The protocol (docs/mazes.md §2.3-§2.5, §3.2) is a small state machine per chain, run between mini-episodes in
 Python (K decisions per 20 batched steps); the steps themselves are batched over chains: one policy call
 and one env step per time step for all K chains.
 
@@ -98,7 +98,7 @@ def evaluate_paths(
     success_distance: float,
     seed: int,
 ) -> np.ndarray:
-    """Score 1/0 for each path, one env per path (HMEpp evaluation, mazes.md §3.2), batched over paths.
+    """Score 1/0 for each path, one env per path (HMEpp evaluation, docs/mazes.md §3.2), batched over paths.
 
     Every env starts at the start cell (seeded reset), pursues its sub-goals with the deterministic policy,
     one mini-episode each, and stops at the first sub-goal whose cell it misses; the score is 1 when the
@@ -144,7 +144,7 @@ class ChainState:
 
 @dataclass(frozen=True)
 class PlannerOptions:
-    """How individual episodes plan (GANGSTR ``sr_and_k_distance``, mazes.md §2.4)."""
+    """How individual episodes plan (GANGSTR ``sr_and_k_distance``, docs/mazes.md §2.4)."""
 
     shortest_ratio: float = 0.5
     shortest_k: int = 5

@@ -2,13 +2,13 @@
 
 One cycle: every chain draws its mode (social with the fixed query probability p, once per chain and
 cycle, as HMEpp's workers; otherwise individual, or internalization when turned on), runs
-``rollouts_per_cycle`` mini-episodes of ``rollout_steps`` steps (:mod:`hme.train.maze_episodes`), then the
-semantic graph, goal memory and partner are updated with all the cycle's mini-episodes (mazes.md §2.2) and
-the learner does ``updates_per_cycle`` SAC updates of ``sac.batch_size`` HER-relabelled transitions. An
-epoch is ``cycles_per_epoch`` cycles (default 8 x 50 x 10 = 4 000 mini-episodes), then an evaluation of
-every cell from the start cell along the planner's safest path (mazes.md §3.2).
+``rollouts_per_cycle`` mini-episodes of ``rollout_steps`` steps (:mod:`hme.train.maze_episodes`), then
+the semantic graph, goal memory and partner are updated with all the cycle's mini-episodes (docs/mazes.md
+§2.2) and the learner does ``updates_per_cycle`` SAC updates of ``sac.batch_size`` HER-relabelled
+transitions. An epoch is ``cycles_per_epoch`` cycles (default 8 x 50 x 10 = 4 000 mini-episodes), then an
+evaluation of every cell from the start cell along the planner's safest path (docs/mazes.md §3.2).
 
-Thresholds (mazes.md §1.4): 0.9 for the HER reward, *same cell* for the graph, 1.99 from the final cell
+Thresholds (docs/mazes.md §1.4): 0.9 for the HER reward, *same cell* for the graph, 1.99 from the final cell
 centre for evaluation. No clipping of raw observations or goals (HMEpp's ±20 clip is not copied).
 Velocity observations are zero on both backends, so a numpy-trained policy transfers to MuJoCo.
 The partner stops once every cell is known (HMEpp sets p = 0 for good).
@@ -74,7 +74,7 @@ class MazeTrainerConfig(BaseModel):
     )
     sac: SACConfig = Field(
         SACConfig(gamma=0.99, lr_actor=1e-3, lr_critic=1e-3, alpha=0.2, polyak=0.95, batch_size=256),
-        description="SAC hyper-parameters (mazes.md §3.1)",
+        description="SAC hyper-parameters (docs/mazes.md §3.1)",
     )
     her: HERConfig = Field(HERConfig(strategy=HERStrategy.FUTURE, k=4.0), description="HER: future, k = 4")
     normalizer: NormalizerConfig = Field(
@@ -291,7 +291,7 @@ class MazeTrainer:
         return batch, np.concatenate(fails), np.concatenate(kinds_all)
 
     def _update_knowledge(self, batch: Any, beyond_fail: np.ndarray) -> None:
-        """Graph, goal memory and partner from a cycle's mini-episodes (mazes.md §2.2)."""
+        """Graph, goal memory and partner from a cycle's mini-episodes (docs/mazes.md §2.2)."""
         from hme.agent.stability import MAZE_STABILITY_WINDOW, reached_stably
 
         cells = batch.cells
@@ -326,7 +326,7 @@ class MazeTrainer:
         return self._eval_envs[backend]
 
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
-        """Every cell from the start cell along the safest path, deterministic policy (mazes.md §3.2).
+        """Every cell from the start cell along the safest path, deterministic policy (docs/mazes.md §3.2).
 
         The evaluation env's reset seed comes from the run seed and ``options["epoch"]`` (``seed``: another
         one), so ``hme eval`` of an epoch's checkpoint gives that epoch's row."""
