@@ -30,18 +30,18 @@ PAPER_EPISODES = 250_000
 #: field -> (paper, authors' code, source).
 AUTHORS_CODE_DEVIATIONS: dict[str, tuple[Any, Any, str]] = {
     "worlds": (24, 20, "24 MPI workers (A.6) vs 20 CPUs (README, plots)"),
-    "rollout_length": (40, 200, "Table 4 vs max_timesteps (notes §4.1)"),
-    "rollouts_per_world": (10, 2, "Table 4 vs 2 goals per worker and cycle (notes §6)"),
-    "planner": ("graph", "direct", "GANGSTR path planner (Alg. 1) vs goals pursued directly (notes §3.1)"),
-    "reset_between_episodes": ("always", "if_fallen", "reset per goal vs reset only if a block fell (§4.1)"),
+    "rollout_length": (40, 200, "Table 4 vs max_timesteps (docs/authors_code.md §4.1)"),
+    "rollouts_per_world": (10, 2, "Table 4 vs 2 goals per worker and cycle (docs/authors_code.md §6)"),
+    "planner": ("graph", "direct", "GANGSTR planner (Alg. 1) vs direct pursuit (docs/authors_code.md §3.1)"),
+    "reset_between_episodes": ("always", "if_fallen", "per goal or if one fell (docs/authors_code.md §4.1)"),
     "warmup_episodes": (10_000, 0, "random-action warm-up vs free-play epochs with the policy (App. A)"),
-    "eval_protocol": ("planner", "direct", "planner evaluation vs 200 direct steps with early stop (§7)"),
-    "network.kind": ("gnn", "relation", "MPGNN of A.4 vs the relation network (notes §5.2)"),
-    "sac.gamma": (0.99, 0.98, "Table 4 vs code (notes §5.1)"),
-    "sac.target_update_interval": (1, 2, "every update vs freq_target_update = 2 (notes §5.1)"),
-    "sac.batch_size": (24 * 256, 20 * 256, "summed gradients of W workers x 256 (notes §10.10)"),
-    "her.strategy": ("final", "future", "Table 4 vs code (notes §5.4)"),
-    "her.k": (4.0, 1.0, "Table 4 vs replay_k = 1 (notes §5.4)"),
+    "eval_protocol": ("planner", "direct", "planner vs 200 direct steps (docs/authors_code.md §7)"),
+    "network.kind": ("gnn", "relation", "MPGNN of A.4 vs the relation network (docs/authors_code.md §5.2)"),
+    "sac.gamma": (0.99, 0.98, "Table 4 vs code (docs/authors_code.md §5.1)"),
+    "sac.target_update_interval": (1, 2, "every update vs every 2 (docs/authors_code.md §5.1)"),
+    "sac.batch_size": (24 * 256, 20 * 256, "summed gradients of W x 256 (docs/authors_code.md §10.10)"),
+    "her.strategy": ("final", "future", "Table 4 vs code (docs/authors_code.md §5.4)"),
+    "her.k": (4.0, 1.0, "Table 4 vs replay_k = 1 (docs/authors_code.md §5.4)"),
 }
 
 _TINY = {
@@ -117,7 +117,7 @@ def individual_authors_code(scale: Scale) -> dict[str, Any]:
     if scale in _SCALE_SIZES:
         sizes = _merge(trainer, _SCALE_SIZES[scale])
         return {"epochs": SMALL_SCALE_EPOCHS, "checkpoint_every": 5, "trainer": sizes}
-    # 2 000 episodes per epoch at W = 20 (notes §6): 125 epochs make the paper's 250 000 episodes.
+    # 2 000 episodes per epoch at W = 20 (docs/authors_code.md §6): 125 epochs make 250 000 episodes.
     return {"epochs": PAPER_EPISODES // (20 * 2 * 50), "checkpoint_every": 5, "trainer": trainer}
 
 
@@ -185,7 +185,8 @@ def hme_fixed(scale: Scale, percent: str) -> dict[str, Any]:
 
 def hme_authors_code(scale: Scale) -> dict[str, Any]:
     """HME-50 as the authors' code runs it: its individual agent, the reward regressor as competence,
-    frontier goals among all reached nodes, no social episode in the 6 free-play epochs (notes §2.4, §4)."""
+    frontier goals among all reached nodes, no social episode in the 6 free-play epochs
+    (docs/authors_code.md §2.4, §4)."""
     after = 6 * 20 * 2 * 50 if scale == "paper" else 0
     return _with_social(
         individual_authors_code(scale),

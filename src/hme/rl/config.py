@@ -25,7 +25,8 @@ class NetworkKind(StrEnum):
     GNN = "gnn"
     """The paper's message-passing GNN (A.4): edge MLP, max aggregation, node MLP, sum readout."""
     RELATION = "relation"
-    """The authors' relation network: two edge MLPs, self-attention over edges, sum (notes §5.2)."""
+    """The authors' relation network: two edge MLPs, self-attention over edges, sum
+    (docs/authors_code.md §5.2)."""
     FLAT = "flat"
     """A flat MLP over the concatenated inputs (the maze learner)."""
 
@@ -74,7 +75,7 @@ class NetworkConfig(_Strict):
 
 
 class SACConfig(_Strict):
-    """Soft actor-critic hyper-parameters (paper Table 4; authors' code in notes §5.1)."""
+    """Soft actor-critic hyper-parameters (paper Table 4; authors' code in docs/authors_code.md §5.1)."""
 
     gamma: float = Field(0.99, gt=0.0, le=1.0, description="discount (paper 0.99; authors' code 0.98)")
     lr_actor: float = Field(1e-3, gt=0.0, description="Adam learning rate of the actor")
@@ -108,7 +109,7 @@ class HERConfig(_Strict):
 
 
 class NormalizerConfig(_Strict):
-    """Running mean/std normaliser of observations (notes §5.3)."""
+    """Running mean/std normaliser of observations (docs/authors_code.md §5.3)."""
 
     eps: float = Field(0.01, gt=0.0, description="lower bound of the standard deviation")
     clip: float | None = Field(5.0, gt=0.0, description="clip normalised values to +-clip; None: no clip")

@@ -5,11 +5,12 @@ Two samplers share one interface, ``sample(replay, batch_size, rng) -> Transitio
 * :class:`FutureRelabeler` for vector goals (maze positions): with probability p = 1 - 1/(1+k) the goal is
   replaced by the achieved goal at a later time of the same rollout ('future': uniform in [t+1, T];
   'final': T). The reward comes from a caller-supplied function, e.g. :class:`DistanceReward`.
-* :class:`MultiCriteriaRelabeler` for configuration goals (Lanier et al. 2019; notes §5.4): each object is
-  selected independently with probability p, and the predicates that concern a selected object take their
-  value from the achieved configuration at **one** later time per sample; a pair predicate is relabelled
-  when either of its objects is. (The authors drew an independent time per object and let the last object
-  overwrite the shared pair predicates, which mixes states of different times: a bug we fix.)
+* :class:`MultiCriteriaRelabeler` for configuration goals (Lanier et al. 2019; docs/authors_code.md §5.4):
+  each object is selected independently with probability p, and the predicates that concern a selected
+  object take their value from the achieved configuration at **one** later time per sample; a pair
+  predicate is relabelled when either of its objects is. (The authors drew an independent time per object
+  and let the last object overwrite the shared pair predicates, which mixes states of different times: a
+  bug we fix.)
 
 Transitions: ``obs = o_t``, ``achieved = ag_t``, ``action = a_t``, ``next_obs = o_{t+1}``,
 ``next_achieved = ag_{t+1}`` and the reward is computed from ``(ag_{t+1}, goal)`` with t uniform in [0, T).

@@ -4,7 +4,7 @@ Every actor maps ``(obs, achieved, goal) -> (mean, log_std)`` of a Gaussian over
 ``log_std`` clamped; every twin critic maps ``(obs, achieved, goal, action) -> (q1, q2)``, each of shape
 (B,). Inputs are already normalised (see :class:`hme.rl.sac.SACAgent`).
 
-Object-centred networks read the Fetch observation layout (authors_code_notes §1.3): ``obs[:, :10]`` is the
+Object-centred networks read the Fetch observation layout (docs/authors_code.md §1.3): ``obs[:, :10]`` is the
 body and ``obs[:, 10+15i : 25+15i]`` the features of block i; goals are configurations in the layout of
 :mod:`hme.semantics.layout`. They work for any N in 2..5 and are dense: edges are gathered with index
 tensors and reduced with reshapes, never looped over.
@@ -317,7 +317,7 @@ def _relation_width(config: NetworkConfig) -> int:
 
 
 class RelationActor(Actor):
-    """The authors' relation-network policy (notes §5.2)."""
+    """The authors' relation-network policy (docs/authors_code.md §5.2)."""
 
     def __init__(self, n_blocks: int, action_dim: int, config: NetworkConfig) -> None:
         super().__init__()

@@ -1,4 +1,5 @@
-"""Running mean/std normaliser of observations (the authors' normaliser, notes §5.3, without MPI).
+"""Running mean/std normaliser of observations (the authors' normaliser without MPI, docs/authors_code.md
+§5.3).
 
 Statistics are accumulated exactly in float64 (count, mean, sum of squared deviations; Chan et al.'s
 parallel update), so the result does not depend on how the data was split into calls. The normalised

@@ -1,4 +1,5 @@
-"""Soft actor-critic with twin critics, Polyak targets and optional entropy tuning (paper A.6, notes §5.1).
+"""Soft actor-critic with twin critics, Polyak targets and optional entropy tuning (paper A.6; the authors'
+code: docs/authors_code.md §5.1).
 
 Normalisation lives here, in one place: the agent owns the observation normaliser (and, for vector goals,
 a goal normaliser applied to achieved and desired goals alike). :meth:`SACAgent.act` and

@@ -1,9 +1,9 @@
 """The batched episode runner of the Fetch trainer: K worlds, each following its own planner path.
 
-Words as in DESIGN.md. A **rollout** is ``rollout_length`` steps towards one (sub-)goal; an **episode** is
-everything from one reset to the next: a planner path of sub-goals towards one long-term goal, pursued one
+Words as in docs/design.md. A **rollout** is ``rollout_length`` steps towards one (sub-)goal; an **episode**
+is everything from one reset to the next: a planner path of sub-goals towards one long-term goal, pursued one
 rollout per sub-goal without reset, stopping at the first failed sub-goal (GANGSTR ``guided_rollout``,
-authors_code_notes §3.2). The K worlds of one :class:`~hme.envs.vector.FetchManipulateVectorEnv` run their
+docs/authors_code.md §3.2). The K worlds of one :class:`~hme.envs.vector.FetchManipulateVectorEnv` run their
 rollouts in lock step: every step is one batched actor call and one batched physics step for all K worlds.
 When a world's episode ends (path done or a sub-goal failed), the world starts a new episode at its next
 rollout while the others go on with theirs, so no world idles. A cycle gives each world a budget of
@@ -41,7 +41,8 @@ ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``act(obs (K, O), achieved (K, D), goal (K, D)) -> actions (K, 4)``, one batched call per step."""
 
 FALLEN_Z = 0.4
-"""A block below this height fell off the table (authors' ``at_least_one_fallen``, notes §1.7)."""
+"""A block below this height fell off the table (the authors' ``at_least_one_fallen``,
+docs/authors_code.md §1.7)."""
 
 PHASES = ("physics", "inference", "updates", "bookkeeping")
 """Profile phases (seconds per epoch, ``profile/<phase>`` columns)."""

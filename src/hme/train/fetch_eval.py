@@ -1,4 +1,4 @@
-"""Evaluation of the Fetch agent (paper §4.1, A.3; authors_code_notes §7).
+"""Evaluation of the Fetch agent (paper §4.1, A.3; docs/authors_code.md §7).
 
 Class evaluation: ``goals_per_class`` (20) goals drawn uniformly from every evaluation class, every world
 reset to a coplanar start, the deterministic policy (tanh of the mean). Two protocols:
