@@ -1,5 +1,5 @@
 """The maze trainer: a tiny run through the runner, resume and determinism, evaluation options, presets, and
-a small version of the issue's check that fails if the social partner stops helping."""
+a small version of the maze check M1 (docs/mazes.md §5.3) that fails if the social partner stops helping."""
 
 from __future__ import annotations
 
@@ -118,7 +118,7 @@ def test_presets_cover_the_paper_and_reject_other_names() -> None:
         resolve("maze-spiral-p10")
 
 
-# The issue's check in small (Four Rooms, p = 0.1 vs p = 0, one seed): 32 chains of short cycles (more
+# Check M1 in small (Four Rooms, p = 0.1 vs p = 0, one seed): 32 chains of short cycles (more
 # social draws and graph updates per mini-episode) and a smaller network, so that both runs take under a
 # minute. Without the partner the agent stays around the first room (the full check allows its doorways
 # and one cell past each, 13 of 40 cells; 15 here); with it the agent gets well beyond (measured on this
