@@ -144,6 +144,16 @@ def test_hme_eval_reproduces_the_runs_own_rows(tmp_path: Path) -> None:
     )
     with pytest.raises(ValueError, match="set from the checkpoint"):
         evaluate_run(result.paths.root, {"epoch": 1})
+    # a checkpoint written before evaluations stopped keeping a stream of their own still loads
+    import torch
+
+    old = torch.load(result.paths.latest, weights_only=False)
+    old["trainer"]["rngs"]["eval_rng"] = np.random.default_rng(0).bit_generator.state
+    torch.save(old, result.paths.checkpoints / "epoch_9.pt")
+    legacy = evaluate_run(result.paths.root, checkpoint="epoch_9")
+    assert _evaluation_columns(legacy["metrics"]) == _evaluation_columns(
+        evaluate_run(result.paths.root)["metrics"]
+    )
 
 
 def test_goal_memory_holds_only_stable_reached_configurations(tmp_path: Path) -> None:

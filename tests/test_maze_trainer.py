@@ -83,7 +83,9 @@ def test_state_dict_restores_the_trainer_exactly() -> None:
     a = build("maze-four-rooms-p10", "tiny", TINY, seed=4)
     a.train_epoch(1)
     b = build("maze-four-rooms-p10", "tiny", TINY, seed=4)
-    b.load_state_dict(a.state_dict())
+    state = a.state_dict()
+    state["rngs"]["eval"] = np.random.default_rng(0).bit_generator.state  # as older checkpoints hold it
+    b.load_state_dict(state)
     assert comparable([a.train_epoch(2)]) == comparable([b.train_epoch(2)])
     assert comparable([a.evaluate()]) == comparable([b.evaluate()])
 
