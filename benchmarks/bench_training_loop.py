@@ -3,19 +3,28 @@
 Runs the real trainer (:class:`hme.train.fetch_trainer.FetchTrainer`) of a preset for a few cycles and reports
 where the time goes: ``physics`` (vector-env steps and resets), ``inference`` (one batched actor call per
 step), ``updates`` (SAC + multi-criteria HER sampling) and ``bookkeeping`` (goal memory, graph, replay,
-normaliser, planning). Options of using 2 cores are measured as separate modes:
+normaliser, planning). Modes, all measured in the same run:
 
-* ``sequential``: one process, physics on ``--physics-threads`` threads of the vector env's pool, then the
-  learner (one torch thread). ``--physics-threads 2`` is the "2 physics threads + sequential learner" option.
-* ``overlap``: an upper bound of "a collector process beside a learner process": the collection of a cycle
-  and the updates of a cycle timed in two processes running at the same time (each one thread); the loop
-  would take max(collect, update) per cycle instead of their sum. (With cycle k collecting with the weights
-  of cycle k-1, the overlap needs the collector to lag by one cycle, which changes what the paper runs.)
+* ``sequential``: ``trainer.loop=sequential``, physics on ``--physics-threads`` threads of the vector env's
+  pool, then the learner (one torch thread); the per-phase times are the phases measured alone.
+* ``overlapped`` (``--loops sequential overlapped``): ``trainer.loop=overlapped``, collection in a second
+  thread beside the updates (:mod:`hme.train.overlap`). Reports the wall time per cycle against the longer
+  phase of the sequential run of the same settings (``cycle_over_longer_phase``) and the cores the process
+  used on average (process CPU time / wall time, every thread counted).
+* ``overlap`` (``--overlap``): the older two-process bound: the collection and the updates of a cycle timed
+  in two processes running at the same time.
+* ``collection`` (``--collection-worlds K ...``): collection alone (:meth:`EpisodeRunner.collect` with the
+  policy's batched inference, planning, resets and the trainer's bookkeeping) against the raw
+  ``mujoco.batch`` physics of the same model, K and thread count (``Batch.step(nstep=20)`` after writing
+  random actions into ``mocap_pos``/``ctrl``, state restored every rollout), interleaved in each repeat, the
+  best repeat of each kept; for each ``--scales`` entry (tiny: 2 blocks, small: 3 blocks).
 
 Usage::
 
     python benchmarks/bench_training_loop.py --preset individual --scale tiny --cycles 6 \
-        --physics-threads 1 --out benchmarks/results/training_loop.json
+        --physics-threads 1 --loops sequential overlapped --out benchmarks/results/training_loop.json
+    python benchmarks/bench_training_loop.py --collection-worlds 4 16 64 --scales tiny small \
+        --physics-threads 1 --loops --out benchmarks/results/collection.json
 """
 
 from __future__ import annotations
@@ -40,9 +49,12 @@ def _trainer(preset: str, scale: str, overrides: list[str], seed: int) -> Any:
     return FetchTrainer(config, TrainerContext(None, logging.getLogger("bench"), "cpu"))
 
 
-def sequential(preset: str, scale: str, overrides: list[str], cycles: int) -> dict[str, Any]:
-    """Warm the replay with one cycle, then time ``cycles`` cycles of the real loop."""
-    trainer = _trainer(preset, scale, [*overrides, "trainer.warmup_episodes=0"], seed=0)
+def sequential(
+    preset: str, scale: str, overrides: list[str], cycles: int, loop: str = "sequential"
+) -> dict[str, Any]:
+    """Warm the replay with one cycle, then time ``cycles`` cycles of the real loop (``trainer.loop``)."""
+    settings = [*overrides, "trainer.warmup_episodes=0", f"trainer.loop={loop}"]
+    trainer = _trainer(preset, scale, settings, seed=0)
     try:
         trainer._cycle(trainer.act)
         trainer.profile.take()
@@ -57,8 +69,17 @@ def sequential(preset: str, scale: str, overrides: list[str], cycles: int) -> di
         steps = trainer.counters["env_steps"] - before["env_steps"]
         updates = trainer.counters["updates"] - before["updates"]
         return {
-            "mode": "sequential",
+            "mode": loop,
             "cycles": cycles,
+            "cycle_s": wall / cycles,
+            "cores_used": cpu / wall,
+            "collect_s_per_cycle": (
+                profile["profile/collection"]
+                if "profile/collection" in profile
+                else sum(profile[f"profile/{phase}"] for phase in ("physics", "inference", "bookkeeping"))
+            )
+            / cycles,
+            "update_s_per_cycle": profile["profile/updates"] / cycles,
             "wall_s": wall,
             "process_cpu_s": cpu,
             "env_steps": steps,
@@ -135,6 +156,106 @@ def overlap(preset: str, scale: str, overrides: list[str], cycles: int) -> dict[
     }
 
 
+def collection(
+    preset: str, scale: str, worlds: int, threads: int, rollouts: int, repeats: int, overrides: list[str]
+) -> dict[str, Any]:
+    """Env steps/s of the trainer's collection and of raw ``mujoco.batch`` physics (same model, K, threads)"""
+    import numpy as np
+
+    from hme.envs.fetch_core import ACTION_SCALE
+    from hme.envs.vector import FetchManipulateVectorEnv
+
+    settings = [
+        *overrides,
+        f"trainer.worlds={worlds}",
+        f"trainer.physics_threads={threads}",
+        f"trainer.rollouts_per_world={rollouts}",
+        "trainer.warmup_episodes=0",
+    ]
+    trainer = _trainer(preset, scale, settings, seed=0)
+    s = trainer.settings
+    raw_env = FetchManipulateVectorEnv(worlds, n_blocks=s.n_blocks, num_threads=threads)
+    steps = rollouts * s.rollout_length
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, worlds, 4)).astype(np.float32)
+    batch = raw_env.batch
+    raw_env.reset(seed=0)
+    start_rows = np.array(batch.state)
+    mocap, ctrl, gripper = batch.bind("mocap_pos"), batch.bind("ctrl"), batch.bind("xpos")
+    body = raw_env._ids.gripper_body
+
+    def run_collect() -> None:
+        trainer.runner.collect(
+            rollouts,
+            trainer.act,
+            trainer.memory,
+            trainer.graph,
+            trainer.collect_rng,
+            trainer._store,
+            trainer.profile,
+            trainer.social,
+            trainer.counters["episodes"],
+        )
+
+    def run_raw() -> None:
+        for t in range(steps):
+            if t % s.rollout_length == 0:
+                batch.state[:] = start_rows
+            mocap[:, 0] = gripper[:, body] + ACTION_SCALE * actions[t, :, :3]
+            ctrl[:] = actions[t, :, 3:4] + 0.05
+            batch.step(nstep=raw_env.n_substeps)
+
+    def timed(run: Any) -> float:
+        start = time.perf_counter()
+        run()
+        return time.perf_counter() - start
+
+    try:
+        run_collect()  # goals in memory, caches warm
+        run_raw()
+        trainer.profile.take()
+        collect_s, raw_s, profiles = [], [], []
+        for _ in range(repeats):
+            collect_s.append(timed(run_collect))
+            profiles.append(trainer.profile.take())
+            raw_s.append(timed(run_raw))
+    finally:
+        trainer.close()
+        raw_env.close()
+    best = int(np.argmin(collect_s))
+    env_steps = steps * worlds
+    return {
+        "mode": "collection",
+        "scale": scale,
+        "n_blocks": s.n_blocks,
+        "worlds": worlds,
+        "threads": threads,
+        "env_steps_per_measurement": env_steps,
+        "collection_env_steps_per_s": env_steps / collect_s[best],
+        "raw_physics_env_steps_per_s": env_steps / min(raw_s),
+        "ratio": min(raw_s) / collect_s[best],
+        "collection_ms_per_step": {
+            key.removeprefix("profile/"): 1e3 * value / steps
+            for key, value in profiles[best].items()
+            if value > 0
+        },
+        "raw_physics_ms_per_step": 1e3 * min(raw_s) / steps,
+        "all_collection_s": collect_s,
+        "all_raw_s": raw_s,
+    }
+
+
+def _print_collection(rows: list[dict[str, Any]]) -> None:
+    print("| scale | K | threads | collection env steps/s | raw physics env steps/s | ratio | ms per step |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        parts = ", ".join(f"{key} {value:.2f}" for key, value in r["collection_ms_per_step"].items())
+        print(
+            f"| {r['scale']} ({r['n_blocks']} blocks) | {r['worlds']} | {r['threads']} | "
+            f"{r['collection_env_steps_per_s']:,.0f} | {r['raw_physics_env_steps_per_s']:,.0f} | "
+            f"{r['ratio']:.2f} | {parts}; raw {r['raw_physics_ms_per_step']:.2f} |"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -143,7 +264,20 @@ def main() -> None:
     parser.add_argument("--scale", default="tiny")
     parser.add_argument("--cycles", type=int, default=6)
     parser.add_argument("--physics-threads", type=int, nargs="+", default=[1])
+    parser.add_argument(
+        "--loops",
+        nargs="*",
+        default=["sequential"],
+        choices=["sequential", "overlapped"],
+        help="trainer.loop values to time end to end (none: skip)",
+    )
     parser.add_argument("--overlap", action="store_true", help="also measure the two-process overlap bound")
+    parser.add_argument(
+        "--collection-worlds", type=int, nargs="*", default=[], help="K values of the collection benchmark"
+    )
+    parser.add_argument("--scales", nargs="+", default=["tiny", "small"], help="scales of the collection")
+    parser.add_argument("--rollouts", type=int, default=2, help="rollouts per world per collection")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats of the collection benchmark")
     parser.add_argument("--set", dest="overrides", action="append", default=[], help="key.sub=value")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
@@ -161,19 +295,46 @@ def main() -> None:
         "preset": args.preset,
         "scale": args.scale,
         "overrides": args.overrides,
+        "versions": {"python": platform.python_version(), "torch": torch.__version__},
         "runs": [],
     }
     for threads in args.physics_threads:
         overrides = [*args.overrides, f"trainer.physics_threads={threads}"]
-        row = sequential(args.preset, args.scale, overrides, args.cycles)
-        row["physics_threads"] = threads
-        results["runs"].append(row)
-        print(json.dumps(row, indent=1), flush=True)
+        by_loop = {}
+        for loop in args.loops:
+            row = sequential(args.preset, args.scale, overrides, args.cycles, loop)
+            row["physics_threads"] = threads
+            row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
+            by_loop[loop] = row
+        if {"sequential", "overlapped"} <= set(by_loop):
+            alone = by_loop["sequential"]
+            longer = max(alone["collect_s_per_cycle"], alone["update_s_per_cycle"])
+            overlapped = by_loop["overlapped"]
+            overlapped["cycle_over_longer_phase"] = overlapped["cycle_s"] / longer
+            overlapped["speedup_over_sequential"] = alone["cycle_s"] / overlapped["cycle_s"]
+        for row in by_loop.values():
+            results["runs"].append(row)
+            print(json.dumps(row, indent=1), flush=True)
+    collection_rows = []
+    for scale in args.scales if args.collection_worlds else ():
+        for worlds in args.collection_worlds:
+            for threads in args.physics_threads:
+                row = collection(
+                    args.preset, scale, worlds, threads, args.rollouts, args.repeats, args.overrides
+                )
+                row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
+                collection_rows.append(row)
+                results["runs"].append(row)
+                print(json.dumps(row), flush=True)
     if args.overlap:
         row = overlap(args.preset, args.scale, [*args.overrides, "trainer.physics_threads=1"], args.cycles)
         results["runs"].append(row)
         print(json.dumps(row, indent=1), flush=True)
     results["machine"]["loadavg_after"] = Path("/proc/loadavg").read_text().split()[:3]
+    machine = results["machine"]
+    print(f"loadavg before {machine['loadavg_before']}, after {machine['loadavg_after']}")
+    if collection_rows:
+        _print_collection(collection_rows)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         temp = args.out.with_suffix(".tmp")

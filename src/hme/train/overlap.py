@@ -88,14 +88,13 @@ class PolicySnapshot:
             self._tensor(normalize(goal)),
         )
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """float32 (B, action_dim) sampled actions in [-1, 1] (the stochastic training policy)."""
-        from hme.rl.sac import tanh_gaussian_sample
-
+        """float32 (B, action_dim) sampled actions ``tanh(mean + std * noise)`` in [-1, 1]: the stochastic
+        training policy, the action of :func:`hme.rl.sac.tanh_gaussian_sample` without its log-probability."""
         mean, log_std = self.actor(*self.inputs(obs, achieved, goal))
-        sampled, _ = tanh_gaussian_sample(mean, log_std, self.generator)
-        return sampled.cpu().numpy()
+        noise = torch.randn(mean.shape, generator=self.generator, device=mean.device, dtype=mean.dtype)
+        return torch.tanh(mean + log_std.exp() * noise).cpu().numpy()
 
     def state_dict(self) -> dict[str, Any]:
         """The noise generator's state (the weights are refreshed from the agent at every cycle)."""
@@ -124,8 +123,16 @@ class OverlappedLoop:
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
 
     def _executor(self) -> concurrent.futures.ThreadPoolExecutor:
+        """The collector thread. It sets the main thread's torch thread count for itself: OpenMP and MKL
+        keep that count per thread, and a new thread left at the default (every CPU) ran the actor's
+        matrix products on a team of spinning threads, 10x slower on 2 busy cores."""
         if self._pool is None:
-            self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="collector")
+            self._pool = concurrent.futures.ThreadPoolExecutor(
+                max_workers=1,
+                thread_name_prefix="collector",
+                initializer=torch.set_num_threads,
+                initargs=(torch.get_num_threads(),),
+            )
         return self._pool
 
     def cycle(self, act: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> int:
