@@ -94,6 +94,15 @@ def tanh_gaussian_sample(
     return action, log_prob
 
 
+def tanh_gaussian_action(
+    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+) -> torch.Tensor:
+    """The action of :func:`tanh_gaussian_sample` alone (same noise draw, same bits), for acting: the
+    log-probability's operations cost as much as the action's at the batch sizes of collection."""
+    noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    return torch.tanh(mean + log_std.exp() * noise)
+
+
 class SACAgent:
     """SAC learner for goal-conditioned policies.
 
@@ -222,7 +231,7 @@ class SACAgent:
         mean, log_std = self.actor(*self.inputs(obs, achieved, goal))
         if mask.ndim == 0 and mask:
             return torch.tanh(mean).cpu().numpy()
-        sampled, _ = tanh_gaussian_sample(mean, log_std, self.generator)
+        sampled = tanh_gaussian_action(mean, log_std, self.generator)
         if mask.ndim == 1:
             rows = torch.as_tensor(mask, device=self.device)[:, None]
             sampled = torch.where(rows, torch.tanh(mean), sampled)

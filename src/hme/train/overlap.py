@@ -90,11 +90,11 @@ class PolicySnapshot:
 
     @torch.inference_mode()
     def act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """float32 (B, action_dim) sampled actions ``tanh(mean + std * noise)`` in [-1, 1]: the stochastic
-        training policy, the action of :func:`hme.rl.sac.tanh_gaussian_sample` without its log-probability."""
+        """float32 (B, action_dim) sampled actions in [-1, 1] (the stochastic training policy)."""
+        from hme.rl.sac import tanh_gaussian_action
+
         mean, log_std = self.actor(*self.inputs(obs, achieved, goal))
-        noise = torch.randn(mean.shape, generator=self.generator, device=mean.device, dtype=mean.dtype)
-        return torch.tanh(mean + log_std.exp() * noise).cpu().numpy()
+        return tanh_gaussian_action(mean, log_std, self.generator).cpu().numpy()
 
     def state_dict(self) -> dict[str, Any]:
         """The noise generator's state (the weights are refreshed from the agent at every cycle)."""
