@@ -15,9 +15,12 @@ normaliser, planning). Modes, all measured in the same run:
   in two processes running at the same time.
 * ``collection`` (``--collection-worlds K ...``): collection alone (:meth:`EpisodeRunner.collect` with the
   policy's batched inference, planning, resets and the trainer's bookkeeping) against the raw
-  ``mujoco.batch`` physics of the same model, K and thread count (``Batch.step(nstep=20)`` after writing
-  random actions into ``mocap_pos``/``ctrl``, state restored every rollout), interleaved in each repeat, the
-  best repeat of each kept; for each ``--scales`` entry (tiny: 2 blocks, small: 3 blocks).
+  ``mujoco.batch`` physics of the same model, K and thread count: ``Batch.step(nstep=20)`` after writing
+  the actions into ``mocap_pos``/``ctrl``, the state restored every rollout. Two raw runs: uniform random
+  actions (as ``bench_fetch_env.py``), and the actions the collection itself just took, replayed (the
+  untrained policy's actions make contact-rich, costlier physics than uniform ones, so this one isolates
+  what collection adds to the physics). Interleaved in each repeat, the best repeat of each kept; for each
+  ``--scales`` entry (tiny: 2 blocks, small: 3 blocks).
 
 Usage::
 
@@ -162,6 +165,7 @@ def collection(
     """Env steps/s of the trainer's collection and of raw ``mujoco.batch`` physics (same model, K, threads)"""
     import numpy as np
 
+    from hme.envs import fetch_core as core
     from hme.envs.fetch_core import ACTION_SCALE
     from hme.envs.vector import FetchManipulateVectorEnv
 
@@ -183,14 +187,21 @@ def collection(
     mocap, ctrl, gripper = batch.bind("mocap_pos"), batch.bind("ctrl"), batch.bind("xpos")
     body = raw_env._ids.gripper_body
 
+    taken: list[np.ndarray] = []
+
+    def store(rollout: Any) -> None:
+        taken.append(rollout.action)
+        trainer._store(rollout)
+
     def run_collect() -> None:
+        taken.clear()
         trainer.runner.collect(
             rollouts,
             trainer.act,
             trainer.memory,
             trainer.graph,
             trainer.collect_rng,
-            trainer._store,
+            store,
             trainer.profile,
             trainer.social,
             trainer.counters["episodes"],
@@ -204,6 +215,15 @@ def collection(
             ctrl[:] = actions[t, :, 3:4] + 0.05
             batch.step(nstep=raw_env.n_substeps)
 
+    def run_replayed() -> None:
+        """The collection's own actions (steps, K, 4), written as the env writes them."""
+        replayed = np.concatenate(taken, axis=1).transpose(1, 0, 2)
+        for t in range(steps):
+            if t % s.rollout_length == 0:
+                batch.state[:] = start_rows
+            core.apply_actions(raw_env._world, raw_env._ids, replayed[t])
+            batch.step(nstep=raw_env.n_substeps)
+
     def timed(run: Any) -> float:
         start = time.perf_counter()
         run()
@@ -212,12 +232,14 @@ def collection(
     try:
         run_collect()  # goals in memory, caches warm
         run_raw()
+        run_replayed()
         trainer.profile.take()
-        collect_s, raw_s, profiles = [], [], []
+        collect_s, raw_s, replayed_s, profiles = [], [], [], []
         for _ in range(repeats):
             collect_s.append(timed(run_collect))
             profiles.append(trainer.profile.take())
             raw_s.append(timed(run_raw))
+            replayed_s.append(timed(run_replayed))
     finally:
         trainer.close()
         raw_env.close()
@@ -232,27 +254,35 @@ def collection(
         "env_steps_per_measurement": env_steps,
         "collection_env_steps_per_s": env_steps / collect_s[best],
         "raw_physics_env_steps_per_s": env_steps / min(raw_s),
+        "raw_physics_same_actions_env_steps_per_s": env_steps / min(replayed_s),
         "ratio": min(raw_s) / collect_s[best],
+        "ratio_same_actions": min(replayed_s) / collect_s[best],
         "collection_ms_per_step": {
             key.removeprefix("profile/"): 1e3 * value / steps
             for key, value in profiles[best].items()
             if value > 0
         },
         "raw_physics_ms_per_step": 1e3 * min(raw_s) / steps,
+        "raw_physics_same_actions_ms_per_step": 1e3 * min(replayed_s) / steps,
         "all_collection_s": collect_s,
         "all_raw_s": raw_s,
+        "all_raw_same_actions_s": replayed_s,
     }
 
 
 def _print_collection(rows: list[dict[str, Any]]) -> None:
-    print("| scale | K | threads | collection env steps/s | raw physics env steps/s | ratio | ms per step |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| scale | K | threads | collection env steps/s | raw physics, random actions | ratio "
+        "| raw physics, the collection's actions | ratio | collection ms per step |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         parts = ", ".join(f"{key} {value:.2f}" for key, value in r["collection_ms_per_step"].items())
         print(
             f"| {r['scale']} ({r['n_blocks']} blocks) | {r['worlds']} | {r['threads']} | "
             f"{r['collection_env_steps_per_s']:,.0f} | {r['raw_physics_env_steps_per_s']:,.0f} | "
-            f"{r['ratio']:.2f} | {parts}; raw {r['raw_physics_ms_per_step']:.2f} |"
+            f"{r['ratio']:.2f} | {r['raw_physics_same_actions_env_steps_per_s']:,.0f} | "
+            f"{r['ratio_same_actions']:.2f} | {parts} |"
         )
 
 
