@@ -69,6 +69,25 @@ def train(
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show the progress line.")
     ] = True,
+    partner: Annotated[
+        str | None,
+        typer.Option(
+            "--partner",
+            help="Who answers the agent's queries: simulated (default) or human (a person, through a web "
+            "page whose address the run prints; needs the 'human' extra).",
+        ),
+    ] = None,
+    port: Annotated[
+        int | None, typer.Option("--port", help="Port of the human partner's page (default 8765).")
+    ] = None,
+    host: Annotated[
+        str | None,
+        typer.Option(
+            "--host",
+            help="Address of the human partner's page (default 127.0.0.1); any other address requires a "
+            "token, which the printed URL carries.",
+        ),
+    ] = None,
 ) -> None:
     """Train a preset in a new run directory, or resume one."""
     from rich.console import Console
@@ -78,30 +97,47 @@ def train(
 
     console = Console(stderr=True)
 
+    overrides = [*(set_ or []), *_partner_overrides(partner, port, host)]
+
     def action() -> Any:
         if resume is not None:
             if out is not None:
                 raise typer.BadParameter("--out cannot be combined with --resume (the run directory is DIR)")
             if preset is not None:
-                config = resolve(preset, scale, set_ or [], seed=seed, epochs=epochs, device=device)
+                config = resolve(preset, scale, overrides, seed=seed, epochs=epochs, device=device)
             else:
                 if seed is not None:
                     raise typer.BadParameter(
                         "--seed cannot change when resuming; it is part of the run's config"
                     )
-                config = resume_config(resume, epochs=epochs, overrides=set_ or [], device=device)
+                config = resume_config(resume, epochs=epochs, overrides=overrides, device=device)
+            _check_partner_options(config, port, host)
             return run(config, resume, resume=True, force=force, progress=progress, console=console)
         if preset is None:
             raise typer.BadParameter("give --preset NAME (see `hme presets`) or --resume DIR")
         config = resolve(
-            preset, scale, set_ or [], seed=seed if seed is not None else 0, epochs=epochs, device=device
+            preset, scale, overrides, seed=seed if seed is not None else 0, epochs=epochs, device=device
         )
+        _check_partner_options(config, port, host)
         directory = out if out is not None else default_out_dir(preset, scale, config.seed)
         return run(config, directory, progress=progress, console=console)
 
     result = _guarded(action)
     state = "finished" if result.finished else "stopped"
     typer.echo(f"{state} at epoch {result.epoch}: {result.paths.root}")
+
+
+def _partner_overrides(partner: str | None, port: int | None, host: str | None) -> list[str]:
+    """``--partner``, ``--port`` and ``--host`` as ``--set partner.*`` overrides."""
+    if partner is not None and partner not in ("simulated", "human"):
+        raise typer.BadParameter(f"--partner must be simulated or human, got {partner!r}")
+    values = {"kind": partner, "port": port, "host": host}
+    return [f"partner.{key}={value}" for key, value in values.items() if value is not None]
+
+
+def _check_partner_options(config: Any, port: int | None, host: str | None) -> None:
+    if (port is not None or host is not None) and config.partner.kind != "human":
+        raise typer.BadParameter("--port and --host are for a human partner; add --partner human")
 
 
 def _parse_options(items: list[str]) -> dict[str, Any]:
@@ -173,6 +209,12 @@ def presets() -> None:
         typer.secho(f"note: {reason}; its presets are not listed", fg=typer.colors.YELLOW, err=True)
 
 
+def _asks_for_a_person(item: str) -> bool:
+    """Whether one ``--set`` item makes the partner a person."""
+    key, _, value = item.partition("=")
+    return key.strip() == "partner.kind" and value.strip().strip("\"'") == "human"
+
+
 @app.command("sweep")
 def sweep_command(
     presets_: Annotated[
@@ -192,6 +234,8 @@ def sweep_command(
     from hme.experiments.sweep import JobResult, LocalProcessBackend, sweep
 
     names = [name.strip() for name in presets_.split(",") if name.strip()]
+    if any(_asks_for_a_person(item) for item in set_ or []):
+        raise _fail("hme sweep runs without a person; train one run with `hme train --partner human`", 2)
 
     def report(result: JobResult) -> None:
         row = result.last_row

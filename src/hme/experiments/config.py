@@ -25,6 +25,7 @@ from pydantic import (
     field_validator,
 )
 
+from hme.human.config import PartnerConfig
 from hme.train.trainer import get_trainer
 
 Scale = Literal["paper", "small", "tiny"]
@@ -35,7 +36,7 @@ Device = Literal["cpu", "cuda"]
 FIXED_BY_PRESET: tuple[str, ...] = ("preset", "scale", "kind")
 
 #: Fields that may differ when a run is resumed without ``--force``.
-RESUMABLE_CHANGES: tuple[str, ...] = ("epochs",)
+RESUMABLE_CHANGES: tuple[str, ...] = ("epochs", "partner.host", "partner.port", "partner.wait_s")
 
 
 class ConfigError(ValueError):
@@ -59,6 +60,9 @@ class RunConfig(BaseModel):
         10, ge=0, description="Keep checkpoints/epoch_<k>.pt every this many epochs (0: only latest.pt)."
     )
     eval_at_start: bool = Field(True, description="Evaluate once before training (the epoch-0 row).")
+    partner: PartnerConfig = Field(
+        default_factory=PartnerConfig, description="Who answers the agent's queries: simulated or human."
+    )
     trainer: SerializeAsAny[BaseModel] = Field(
         description="The trainer section; its model depends on `kind`."
     )

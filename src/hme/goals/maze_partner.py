@@ -229,6 +229,73 @@ class MazeSocialPartner:
             self._refusals["beyond"] += 1
         return chain
 
+    # what the partner may propose (a person answering in its place picks among these) ---------
+
+    def frontier_choices(self, current: Hashable | None = None) -> tuple[str, list[int]]:
+        """The cells :meth:`propose_frontier` draws from and their kind: ``("frontier", stepping stones)``,
+        ``("terminal", terminal nodes)`` or ``("none", [])``."""
+        if self.finished and self.stop_when_covered:
+            return "none", []
+        reachable = self._reachable_mask(current)
+        stones = reachable & self._stepping_stone_mask()
+        if stones.any():
+            return "frontier", self._keys(stones)
+        terminals = reachable & self._terminal
+        if terminals.any():
+            return "terminal", self._keys(terminals)
+        return "none", []
+
+    def beyond_allowed(self, frontier: Hashable) -> list[int]:
+        """Cells a beyond chain from ``frontier`` may visit: no agent edge from the frontier, not itself."""
+        origin = self._index(frontier, "frontier")
+        allowed = ~self._agent[origin]
+        allowed[origin] = False
+        return self._keys(allowed)
+
+    def beyond_chain_problem(
+        self, frontier: Hashable, chain: Sequence[int], length: int | None = None
+    ) -> str | None:
+        """Why :meth:`propose_beyond_chain` could not return ``chain`` from ``frontier`` (None: it could).
+
+        Each cell must be an oracle neighbour of the one before (the frontier first), allowed
+        (:meth:`beyond_allowed`) and new to the chain; a chain shorter than ``length`` must end where no
+        cell fits."""
+        length = self.chain_length if length is None else length
+        if not 1 <= len(chain) <= length:
+            return f"a beyond chain has 1 to {length} cells, got {len(chain)}"
+        origin = self._index(frontier, "frontier")
+        allowed = ~self._agent[origin]
+        allowed[origin] = False
+        current = origin
+        for step, cell in enumerate(chain):
+            found = self.goal_space.indices(np.asarray([cell]))
+            if found[0] < 0:
+                return f"cell {cell!r} is not a cell of {self.goal_space.name!r}"
+            index = int(found[0])
+            before = self.goal_space.node(current)
+            if not self._oracle[current, index]:
+                return f"cell {cell} is not next to cell {before} (step {step + 1})"
+            if not allowed[index]:
+                in_chain = index == origin or cell in chain[:step]
+                why = "is in the chain already" if in_chain else f"has an agent edge from frontier {frontier}"
+                return f"cell {cell} {why} (step {step + 1})"
+            allowed[index] = False
+            current = index
+        if len(chain) < length:
+            more = self._keys(self._oracle[current] & allowed)
+            if more:
+                return (
+                    f"the chain can go on from cell {chain[-1]} (to {', '.join(map(str, more))}); "
+                    f"give {length} cells or stop where none fits"
+                )
+        return None
+
+    def record_proposal(self, kind: str, n: int = 1) -> None:
+        """Count ``n`` goals of ``kind`` (frontier, terminal, beyond) proposed in this partner's place."""
+        if kind not in self._proposals:
+            raise ValueError(f"kind must be one of {', '.join(self._proposals)}, got {kind!r}")
+        self._proposals[kind] += int(n)
+
     # bookkeeping -------------------------------------------------------------------------------
 
     def counters(self) -> dict[str, int]:

@@ -190,6 +190,37 @@ class SimulatedSocialPartner:
         self._refusals["beyond"] += 1
         return None
 
+    # what the partner may propose (a person answering in its place picks among these) ---------
+
+    def frontier_choices(self) -> list[Hashable]:
+        """The nodes :meth:`propose_frontier` draws from (node order); empty when it would return None."""
+        mask = self._reached if self.frontier_mode == "all_reached" else self._stepping_stone_mask()
+        return [self.goal_space.node(i) for i in np.flatnonzero(mask)]
+
+    def beyond_choices(self, configuration: Any) -> tuple[str, list[Hashable]]:
+        """What :meth:`propose_beyond` draws from: ``("beyond", unreached successors)``,
+        ``("consolidation", successors)`` or ``("none", [])``."""
+        space = self.goal_space
+        found = space.indices([configuration] if space.kind == "generic" else configuration)
+        if found.size != 1:
+            raise ValueError(f"beyond_choices takes one configuration, got {found.size}")
+        if found[0] < 0:
+            return "none", []
+        successors = space.successor_indices(int(found[0]))
+        unreached = successors[~self._reached[successors]]
+        if unreached.size:
+            return "beyond", [space.node(int(i)) for i in np.sort(unreached)]
+        if successors.size:
+            return "consolidation", [space.node(int(i)) for i in np.sort(successors)]
+        return "none", []
+
+    def record_proposal(self, kind: str, node: Hashable) -> None:
+        """Count ``node`` as a goal of ``kind`` (a ``PROPOSAL_KINDS``) proposed in this partner's place."""
+        if kind not in self._proposals:
+            raise ValueError(f"kind must be one of {', '.join(PROPOSAL_KINDS)}, got {kind!r}")
+        index = self.goal_space.index(node)
+        self._proposals[kind][self._node_class[index]] += 1
+
     # bookkeeping -------------------------------------------------------------------------------
 
     def counters(self) -> dict[str, int]:

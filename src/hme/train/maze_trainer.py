@@ -160,6 +160,10 @@ class MazeTrainer:
             chain_length=c.beyond_chain_length,
             stop_when_covered=c.partner_off_when_covered,
         )
+        if config.partner.kind == "human":  # a person answers the queries through a web page
+            from hme.human.maze import human_maze_partner
+
+            self.partner = human_maze_partner(self, config, context)
         self.internalization_queue: deque[tuple[int, int]] | None = (
             deque(maxlen=1000) if c.internalization else None
         )
@@ -244,6 +248,7 @@ class MazeTrainer:
             "graph_edges": self.graph.n_edges,
             "mean_edge_sr": self.graph.mean_edge_sr(),
             **{f"partner/{k}": v for k, v in self.partner.counters().items()},
+            **getattr(self.partner, "human_metrics", dict)(),
             **{f"profile/{k}": v for k, v in timings.items()},
         }
         if c.internalization:
@@ -275,6 +280,8 @@ class MazeTrainer:
 
         c = self.config
         scheduler, env = self.scheduler, self.env
+        if hasattr(self.partner, "begin_cycle"):  # the human partner's wait budget is per cycle
+            self.partner.begin_cycle()
         scheduler.begin_cycle(self._chain_modes())
         rounds: list[MiniEpisodes] = []
         fails, kinds_all = [], []
@@ -406,6 +413,8 @@ class MazeTrainer:
             rng.bit_generator.state = state["rngs"][name]
 
     def close(self) -> None:
+        if hasattr(self.partner, "close"):
+            self.partner.close()
         self.env.close()
         for env in self._eval_envs.values():
             env.close()

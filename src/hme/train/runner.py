@@ -29,6 +29,7 @@ from hme.experiments.config import (
     from_json_dict,
     to_json_dict,
 )
+from hme.human.config import human_partner_problem
 from hme.train.run_dir import (
     CheckpointError,
     MetricsFile,
@@ -175,6 +176,9 @@ def run(
     """
     paths = RunPaths(Path(out_dir))
     check_device(config.device)
+    problem = human_partner_problem(config)
+    if problem is not None:
+        raise ConfigError(problem)
     if progress and console is None:
         from rich.console import Console
 

@@ -1,0 +1,202 @@
+"""A person in the place of the maze partner (:class:`~hme.goals.maze_partner.MazeSocialPartner`).
+
+:class:`HumanMazePartner` answers the two questions of the maze protocol through the page, and leaves
+everything else (what the partner observes, its counters, its state) to the simulated partner it wraps:
+
+* ``propose_frontier(current)``: the person picks one of :meth:`MazeSocialPartner.frontier_choices` (the
+  stepping stones reachable from the agent's cell, else the reachable terminal nodes);
+* ``propose_beyond_chain(frontier)``: the person clicks a chain, cell after cell, each an oracle neighbour
+  of the one before, not yet in the chain and with no agent edge from the frontier; the chain is as long as
+  the partner's (``beyond_chain_length``) unless no cell fits
+  (:meth:`MazeSocialPartner.beyond_chain_problem`).
+
+When nothing could be proposed, nobody is asked (the simulated partner says None, as it would). When the
+person does not answer in time, or has used up the run's cap, the simulated partner answers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Hashable, Mapping
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hme.human.broker import AnswerError
+
+if TYPE_CHECKING:
+    from hme.envs.maze_layouts import MazeLayout
+    from hme.goals.maze_partner import MazeSocialPartner
+    from hme.human.service import HumanService
+
+
+def maze_world(layout: MazeLayout, chain_length: int) -> dict[str, Any]:
+    """What the page draws of a maze: its grid, its cells (id, row, column), their neighbours, the start."""
+    rowcol = layout.cell_rowcol
+    graph = layout.cell_graph
+    return {
+        "kind": "maze",
+        "name": layout.name,
+        "grid": list(layout.grid),
+        "cells": [
+            [int(k), int(r), int(c)] for k, (r, c) in zip(layout.cell_ids.tolist(), rowcol, strict=True)
+        ],
+        "neighbours": {str(int(k)): sorted(int(n) for n in graph.neighbors(int(k))) for k in graph.nodes},
+        "start": int(layout.start_cell),
+        "chain_length": int(chain_length),
+    }
+
+
+def maze_knowledge(trainer: Any) -> dict[str, Any]:
+    """The page's view of a maze trainer's agent: cells it knows, how often it reached each, its chains."""
+    memory = trainer.memory
+    keys = memory.keys
+    visits = np.asarray(memory.visits)
+    scheduler = getattr(trainer, "scheduler", None)
+    return {
+        "episode": int(scheduler.counts.episodes) if scheduler is not None else 0,
+        "known": sorted(int(k) for k in trainer.graph.nodes),
+        "visits": [[int(k), int(v)] for k, v in zip(keys, visits.tolist(), strict=True)],
+        "chains": [int(c) for c in trainer.env.cells],
+    }
+
+
+def _cell(raw: Any, what: str) -> int:
+    if isinstance(raw, bool) or not isinstance(raw, int):
+        raise AnswerError(400, f"{what} is a cell id (an integer), got {raw!r}")
+    return raw
+
+
+class HumanMazePartner:
+    """The maze partner with a person answering its queries; see the module docstring.
+
+    Args:
+        simulated: the simulated partner (it observes the agent and answers what the person does not).
+        layout: the maze.
+        service: the run's human-partner service.
+        knowledge: returns the page's view of the agent now (:func:`maze_knowledge`).
+    """
+
+    def __init__(
+        self,
+        simulated: MazeSocialPartner,
+        layout: MazeLayout,
+        service: HumanService,
+        knowledge: Callable[[], dict[str, Any]],
+    ) -> None:
+        self.simulated = simulated
+        self.layout = layout
+        self.service = service
+        self.knowledge = knowledge
+        self._cells = set(layout.cell_ids.tolist())
+        service.broker.set_world(maze_world(layout, simulated.chain_length))
+
+    def __getattr__(self, name: str) -> Any:
+        simulated = self.__dict__.get("simulated")
+        if simulated is None:
+            raise AttributeError(name)
+        return getattr(simulated, name)
+
+    # ------------------------------------------------------------------ the trainer's hooks
+
+    def begin_cycle(self) -> None:
+        """A new cycle: a fresh wait budget; the page shows what the agent knows now."""
+        self.service.begin_cycle(self.knowledge())
+
+    def close(self) -> None:
+        self.service.close()
+
+    def human_metrics(self) -> dict[str, int]:
+        """``human_answers`` and ``fallback_answers`` (cumulative)."""
+        return self.service.broker.counters()
+
+    # ------------------------------------------------------------------ the questions
+
+    def _record(self, agent: Mapping[str, Any], at: int) -> dict[str, Any]:
+        return {
+            "episode": agent["episode"],
+            "at": at,
+            "known": agent["known"],
+            "frontier": self.simulated.stepping_stones(),
+        }
+
+    def propose_frontier(self, current: Hashable | None = None) -> int | None:
+        """The person's frontier cell among the partner's choices, else the simulated partner's."""
+        kind, options = self.simulated.frontier_choices(current)
+        if not options:
+            return self.simulated.propose_frontier(current)
+        at = int(self.layout.start_cell if current is None else current)
+        allowed = set(options)
+
+        def validate(raw: Any) -> int:
+            cell = _cell(raw, "a frontier answer")
+            if cell not in allowed:
+                shown = ", ".join(map(str, options))
+                raise AnswerError(
+                    422, f"cell {cell} is not a frontier cell the partner could propose ({shown})"
+                )
+            return cell
+
+        agent = self.knowledge()
+        payload = {"at": at, "options": options, "frontier_kind": kind}
+        record = {**self._record(agent, at), "choices": options}
+        answer = self.service.broker.ask("frontier", payload, validate, record, agent)
+        if answer is None:
+            return self.simulated.propose_frontier(current)
+        self.simulated.record_proposal(kind)
+        return int(answer)
+
+    def propose_beyond_chain(self, frontier: Hashable, length: int | None = None) -> list[int]:
+        """The person's beyond chain from ``frontier`` (as the partner could walk it), else the partner's."""
+        length = self.simulated.chain_length if length is None else length
+        allowed = self.simulated.beyond_allowed(frontier)
+        neighbours = set(self.layout.cell_graph.neighbors(int(frontier)))
+        first = [cell for cell in allowed if cell in neighbours]
+        if not first:
+            return self.simulated.propose_beyond_chain(frontier, length)
+        origin = int(frontier)
+
+        def validate(raw: Any) -> list[int]:
+            if not isinstance(raw, list):
+                raise AnswerError(400, f"a beyond answer is a list of cell ids, got {raw!r}")
+            chain = [_cell(cell, "each cell of a beyond chain") for cell in raw]
+            strangers = [cell for cell in chain if cell not in self._cells]
+            if strangers:
+                raise AnswerError(422, f"cell {strangers[0]} is not a cell of the maze {self.layout.name!r}")
+            problem = self.simulated.beyond_chain_problem(origin, chain, length)
+            if problem is not None:
+                raise AnswerError(422, problem)
+            return chain
+
+        agent = self.knowledge()
+        payload = {"at": origin, "frontier": origin, "allowed": allowed, "options": first, "length": length}
+        answer = self.service.broker.ask("beyond", payload, validate, self._record(agent, origin), agent)
+        if answer is None:
+            return self.simulated.propose_beyond_chain(frontier, length)
+        self.simulated.record_proposal("beyond", len(answer))
+        return list(answer)
+
+    # ------------------------------------------------------------------ state
+
+    def state_dict(self) -> dict[str, Any]:
+        """The simulated partner's state, plus the human counters under ``human``."""
+        return {**self.simulated.state_dict(), "human": self.service.broker.state_dict()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.simulated.load_state_dict(state)
+        if "human" in state:
+            self.service.broker.load_state_dict(state["human"])
+
+    def __repr__(self) -> str:
+        return f"HumanMazePartner({self.simulated!r})"
+
+
+def human_maze_partner(trainer: Any, config: Any, context: Any) -> HumanMazePartner:
+    """Wrap ``trainer.partner`` for a run whose ``partner.kind`` is ``human``."""
+    from hme.human.service import HumanService
+
+    run_dir = None if context.paths is None else context.paths.root
+    service = HumanService(config.partner, run_dir, context.logger)
+    return HumanMazePartner(trainer.partner, trainer.layout, service, lambda: maze_knowledge(trainer))
+
+
+__all__ = ["HumanMazePartner", "human_maze_partner", "maze_knowledge", "maze_world"]
