@@ -223,15 +223,49 @@ def sweep_command(
     seeds: Annotated[int, typer.Option("--seeds", help="Number of seeds: runs seeds 0..K-1.")],
     out: Annotated[Path, typer.Option("--out", help="Sweep directory; runs go to DIR/<preset>/seed<k>/.")],
     scale: Annotated[str, typer.Option("--scale", help="paper, small (Fetch only) or tiny.")] = "paper",
-    jobs: Annotated[int, typer.Option("--jobs", help="Runs at a time (one process each).")] = 1,
+    jobs: Annotated[
+        int | None,
+        typer.Option("--jobs", help="Runs at a time with --backend local (one process each; default 1)."),
+    ] = None,
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override for every run: key.sub=value (repeatable).")
     ] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Budget in epochs for every run.")] = None,
     device: Annotated[str | None, typer.Option("--device", help="cpu or cuda.")] = None,
+    backend: Annotated[
+        str,
+        typer.Option(
+            "--backend", help="local (a process pool on this machine) or ray (one Ray task per run)."
+        ),
+    ] = "local",
+    address: Annotated[
+        str | None,
+        typer.Option(
+            "--address",
+            help="Ray cluster to join: HOST:PORT, or auto for the one running here (default: start a "
+            "local Ray instance).",
+        ),
+    ] = None,
+    cpus_per_run: Annotated[
+        float | None,
+        typer.Option(
+            "--cpus-per-run", help="CPUs a Ray run asks for (default: the cores its training loop uses)."
+        ),
+    ] = None,
+    gpus_per_run: Annotated[
+        float | None,
+        typer.Option(
+            "--gpus-per-run",
+            help="GPUs a Ray run asks for, fractions allowed (default 1 with --device cuda, else 0).",
+        ),
+    ] = None,
 ) -> None:
-    """Run presets x seeds; re-running skips finished runs and resumes interrupted ones."""
-    from hme.experiments.sweep import JobResult, LocalProcessBackend, sweep
+    """Run presets x seeds; re-running skips finished runs and resumes interrupted ones.
+
+    --backend ray runs each run as a Ray task (needs the 'ray' extra); every node must see --out at
+    the same path (a shared filesystem).
+    """
+    from hme.experiments.sweep import JobResult, sweep
 
     names = [name.strip() for name in presets_.split(",") if name.strip()]
     if any(_asks_for_a_person(item) for item in set_ or []):
@@ -247,7 +281,8 @@ def sweep_command(
             f"{result.status:<8} {result.job.preset} seed{result.job.seed} {first_line} {shown}".rstrip()
         )
 
-    results = _guarded(
+    chosen = _sweep_backend(backend, jobs, address, cpus_per_run, gpus_per_run)
+    results = _stoppable(
         lambda: sweep(
             names,
             seeds,
@@ -256,7 +291,7 @@ def sweep_command(
             overrides=set_ or [],
             epochs=epochs,
             device=device,
-            backend=LocalProcessBackend(jobs),
+            backend=chosen,
             on_result=report,
         )
     )
@@ -266,6 +301,63 @@ def sweep_command(
     typer.echo(f"{len(results) - len(failed)} of {len(results)} runs done under {out}")
     if failed:
         raise typer.Exit(1)
+
+
+def _sweep_backend(
+    name: str, jobs: int | None, address: str | None, cpus_per_run: float | None, gpus_per_run: float | None
+) -> Any:
+    """The sweep's backend from the command line; Ray is imported only for ``--backend ray``."""
+    from hme.experiments.sweep import LocalProcessBackend
+
+    ray_flags = {"--address": address, "--cpus-per-run": cpus_per_run, "--gpus-per-run": gpus_per_run}
+    if name == "local":
+        given = [flag for flag, value in ray_flags.items() if value is not None]
+        if given:
+            raise _fail(f"{', '.join(given)} apply to --backend ray only (the backend is local)", 2)
+        return _guarded(lambda: LocalProcessBackend(jobs if jobs is not None else 1))
+    if name != "ray":
+        raise _fail(f"--backend must be local or ray, got {name!r}", 2)
+    if jobs is not None:
+        raise _fail(
+            f"--jobs {jobs} sizes the local pool; with --backend ray the cluster's resources and "
+            "--cpus-per-run / --gpus-per-run decide how many runs run at once",
+            2,
+        )
+    from hme.experiments.sweep_ray import PROGRESS_STATES, RayBackend
+
+    def progress(counts: Any) -> None:
+        typer.echo("runs: " + ", ".join(f"{counts[state]} {state}" for state in PROGRESS_STATES), err=True)
+
+    def message(text: str) -> None:
+        typer.secho(text, fg=typer.colors.YELLOW, err=True)
+
+    try:
+        return _guarded(
+            lambda: RayBackend(
+                address,
+                cpus_per_run=cpus_per_run,
+                gpus_per_run=gpus_per_run,
+                on_progress=progress,
+                on_message=message,
+            )
+        )
+    except ImportError as exc:
+        raise _fail(str(exc), 2) from None
+
+
+def _stoppable(action: Callable[[], T]) -> T:
+    """``_guarded(action)``; a sweep the Ray backend stopped on Ctrl-C exits with status 130."""
+    from hme.experiments.sweep_ray import SweepInterrupted
+
+    try:
+        return _guarded(action)
+    except SweepInterrupted:
+        typer.secho(
+            "interrupted: run the same command again to resume the stopped runs from their last checkpoint",
+            fg=typer.colors.YELLOW,
+            err=True,
+        )
+        raise typer.Exit(130) from None
 
 
 @app.command("report")
