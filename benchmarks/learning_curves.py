@@ -22,6 +22,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.ticker import FuncFormatter
 
 DEFAULT_COLUMNS = ("sr_nontrivial/C1", "sr_nontrivial/S2", "global_sr")
 THRESHOLDS = (0.5, 0.8)
@@ -86,14 +87,16 @@ def main() -> None:
     runs = [read_run(run) for run in args.runs]
 
     fig, axes = plt.subplots(1, len(args.columns), figsize=(4.2 * len(args.columns), 3.4), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, column in zip(axes[0], args.columns, strict=True):
-        for label, rows in zip(labels, runs, strict=True):
+        for index, (label, rows) in enumerate(zip(labels, runs, strict=True)):
             pairs = [(r["env_steps"], r[column]) for r in rows if not math.isnan(r.get(column, math.nan))]
             if pairs:
                 steps, values = zip(*pairs, strict=True)
-                ax.plot(steps, values, label=label, lw=1.2)
+                ax.plot(steps, values, label=label, lw=1.2, color=colours[index % len(colours)])
         ax.set_title(column)
         ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
         ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
