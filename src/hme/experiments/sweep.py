@@ -4,8 +4,9 @@
 in the calling process first, so a bad preset or ``--set`` fails before any run starts. A job runs
 fresh, resumes an interrupted run, or is skipped when its run is finished with the same config.
 
-The :class:`Backend` protocol is the only thing a cluster backend (e.g. Ray) has to implement: it
-gets picklable :class:`RunJob` values and must call :func:`execute_job` on each, somewhere.
+The :class:`Backend` protocol is the only thing a cluster backend has to implement: it gets picklable
+:class:`RunJob` values and must call :func:`execute_job` on each, somewhere. The Ray backend is in
+:mod:`hme.experiments.sweep_ray` (imported only when chosen).
 """
 
 from __future__ import annotations
