@@ -106,7 +106,7 @@ class RayHead:
 
 
 def start_head() -> RayHead:
-    """``ray start --head`` on loopback with 2 CPUs, no dashboard, free ports and a fresh token."""
+    """``ray start --head`` on loopback: 2 CPUs, no dashboard, a small object store, own ports and token."""
     temp_dir = tempfile.mkdtemp(dir="/tmp", prefix="r")  # short: Ray's socket paths must stay < 107 chars
     env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_USAGE_STATS_ENABLED": "0"}
     port = _free_port()
@@ -115,7 +115,7 @@ def start_head() -> RayHead:
         f"--node-ip-address={HEAD_IP}", f"--port={port}", "--num-cpus=2", "--num-gpus=0",
         "--include-dashboard=false", f"--dashboard-port={_free_port()}",
         f"--dashboard-agent-listen-port={_free_port()}", f"--ray-client-server-port={_free_port()}",
-        f"--temp-dir={temp_dir}", "--disable-usage-stats",
+        f"--temp-dir={temp_dir}", "--object-store-memory=200000000", "--disable-usage-stats",
     ]  # fmt: skip
     process = subprocess.Popen(
         command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
@@ -287,7 +287,7 @@ def test_ctrl_c_cancels_pending_runs_and_stops_running_ones_resumably(
     first = Sweep(ray_head, out, "--cpus-per-run", "2")  # one run at a time: seed1 waits
     pid = int(wait_for(lambda: ray_head.worker_of(running), "the worker of seed0"))  # type: ignore[arg-type]
     freeze_after_checkpoint(pid, running)
-    assert "runs: 1 pending, 1 running, 0 done, 0 failed" in first.stderr, first.text()
+    wait_for(lambda: "runs: 1 pending, 1 running, 0 done, 0 failed" in first.stderr, "seed0 running")
     first.process.send_signal(signal.SIGINT)
     wait_for(lambda: any(line.startswith("interrupted: cancelling") for line in first.stderr), "the cancel")
     os.kill(pid, signal.SIGCONT)
