@@ -115,3 +115,56 @@ def test_a_person_teaches_the_maze_agent_through_the_page(
     assert runner.error is None and runner.result is not None
     row = read_metrics(tmp_path / "run" / "metrics.csv")[-1]
     assert row["human_answers"] == len(answered) and row["fallback_answers"] >= 0
+
+
+def test_a_person_teaches_the_fetch_agent_through_the_page(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    browser: Any,  # noqa: F811
+) -> None:
+    from selenium.webdriver.common.by import By
+
+    from fetch_settings import SMALL_FETCH
+    from hme.human.fetch import HumanFetchPartner
+
+    recorder = Recorder(monkeypatch, HumanFetchPartner, ("propose_frontier", "propose_beyond"))
+    port = free_port()
+    overrides = [*SMALL_FETCH, "partner.kind=human", f"partner.port={port}", "partner.wait_s=30"]
+    config = resolve("hme-fixed-100", "tiny", overrides, seed=0, epochs=1)
+    runner = RunThread(config, tmp_path / "run")
+    runner.start()
+    answered: list[tuple[str, int]] = []
+    try:
+        wait_for(lambda: port_open(port) or runner.error, 60, "the page to be served")
+        browser.get(f"http://127.0.0.1:{port}/")
+        last = ""
+        while not answered or answered[-1][0] != "propose_beyond":
+            assert len(answered) < 12, f"no beyond query after {len(answered)} frontier answers"
+            query = wait_for(lambda last=last: (q := _body(browser, "query")) != last and q, 40, "a query")
+            last = query
+            kind = _body(browser, "kind")
+            options = browser.find_elements(By.CSS_SELECTOR, "button.config.option")
+            assert options and all(o.find_elements(By.CSS_SELECTOR, "svg.blocks rect.block") for o in options)
+            if kind == "beyond":
+                assert browser.find_elements(By.CSS_SELECTOR, ".config.where svg.blocks")  # where it is
+            code = int(options[-1].get_attribute("data-code"))
+            options[-1].click()
+            answered.append(("propose_frontier" if kind == "frontier" else "propose_beyond", code))
+            count = len(answered)
+            wait_for(lambda count=count: recorder.human(count)[0], 30, "the trainer to get the goal")
+            name, node = recorder.human(count)
+            assert (name, node.code) == answered[-1]  # exactly the configuration clicked
+        lines = [
+            json.loads(line) for line in (tmp_path / "run" / "human_answers.jsonl").read_text().splitlines()
+        ]
+        assert [(line["kind"], line["proposed"]) for line in lines] == [
+            ("frontier" if name == "propose_frontier" else "beyond", code) for name, code in answered
+        ]
+        assert all(line["proposed"] in line["choices"] for line in lines)
+        assert browser.find_element(By.ID, "error").text == ""
+    finally:
+        recorder.close()
+        runner.join(60)
+    assert runner.error is None and runner.result is not None
+    row = read_metrics(tmp_path / "run" / "metrics.csv")[-1]
+    assert row["human_answers"] == len(answered)

@@ -340,3 +340,83 @@ def test_a_run_past_the_cap_is_answered_by_the_simulated_partner(tmp_path: Path)
     assert row["human_answers"] == 0 and row["fallback_answers"] > 0
     assert row["partner/frontier_proposals"] + row["partner/terminal_proposals"] > 0
     assert not (tmp_path / "run" / "human_answers.jsonl").exists()
+
+
+def _answer_in_thread(broker: QueryBroker, call: Any) -> tuple[threading.Thread, dict[str, Any]]:
+    out: dict[str, Any] = {}
+    thread = threading.Thread(target=lambda: out.update(result=call()), daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10
+    while broker.snapshot()["query"] is None:
+        assert time.monotonic() < deadline, "no query opened"
+        time.sleep(0.01)
+    return thread, out
+
+
+def _refused(broker: QueryBroker, answer: Any) -> tuple[int, str]:
+    try:
+        broker.answer(broker.snapshot()["query"]["id"], answer)
+    except AnswerError as exc:
+        return exc.status, str(exc)
+    raise AssertionError(f"{answer!r} was accepted")
+
+
+def test_the_maze_wrapper_checks_answers_and_hands_the_goals_over() -> None:
+    from hme.human.config import PartnerConfig
+    from hme.human.maze import HumanMazePartner
+    from hme.human.service import HumanService
+
+    simulated, layout = _maze_partner(1)
+    service = HumanService(PartnerConfig(kind="human", port=0), None, _logger())
+    partner = HumanMazePartner(simulated, layout, service, lambda: {"episode": 3, "known": [1]})
+    service.broker.begin_cycle()
+    _, options = simulated.frontier_choices(layout.start_cell)
+    thread, out = _answer_in_thread(service.broker, lambda: partner.propose_frontier(layout.start_cell))
+    assert _refused(service.broker, True)[0] == 400
+    assert _refused(service.broker, 9999)[0] == 422
+    service.broker.answer(service.broker.snapshot()["query"]["id"], options[-1])
+    thread.join(5)
+    assert out["result"] == options[-1]
+    chain = simulated.propose_beyond_chain(options[-1])
+    thread, out = _answer_in_thread(service.broker, lambda: partner.propose_beyond_chain(options[-1]))
+    assert _refused(service.broker, chain[0])[0] == 400  # a chain is a list
+    assert _refused(service.broker, [9999])[0] == 422
+    assert _refused(service.broker, [options[-1]])[0] == 422
+    service.broker.answer(service.broker.snapshot()["query"]["id"], chain)
+    thread.join(5)
+    assert out["result"] == chain and partner.human_metrics() == {"human_answers": 2, "fallback_answers": 0}
+    assert partner.state_dict()["human"]["human_answers"] == 2 and "known" in partner.state_dict()
+
+
+def test_the_fetch_wrapper_checks_answers_and_hands_the_goals_over() -> None:
+    from hme.agent.goal_memory import GoalMemory
+    from hme.human.config import PartnerConfig
+    from hme.human.fetch import HumanFetchPartner, fetch_knowledge
+    from hme.human.service import HumanService
+
+    space = load_goal_space("minimal", 2)
+    simulated = SimulatedSocialPartner(space, np.random.default_rng(0))
+    root = space.node(0)
+    simulated.observe([root])
+    memory = GoalMemory(root.dim, np.int8)
+    memory.add_reached([root.code], root.to_array()[None])
+
+    service = HumanService(PartnerConfig(kind="human", port=0), None, _logger())
+    partner = HumanFetchPartner(simulated, service, lambda: fetch_knowledge(memory, 2, 5))
+    service.broker.begin_cycle()
+    thread, out = _answer_in_thread(service.broker, partner.propose_frontier)
+    query = service.broker.snapshot()["query"]
+    assert [option["code"] for option in query["options"]] == [root.code]
+    assert _refused(service.broker, "coplanar")[0] == 400
+    assert _refused(service.broker, root.code + 1)[0] == 422
+    service.broker.answer(query["id"], root.code)
+    thread.join(5)
+    assert out["result"] == root
+    _, options = simulated.beyond_choices(root)
+    thread, out = _answer_in_thread(service.broker, lambda: partner.propose_beyond(root.to_array()))
+    query = service.broker.snapshot()["query"]
+    assert query["at_configuration"]["code"] == root.code and len(query["options"]) == len(options)
+    assert _refused(service.broker, root.code)[0] == 422  # the frontier itself is not beyond it
+    service.broker.answer(query["id"], options[-1].code)
+    thread.join(5)
+    assert out["result"] == options[-1] and simulated.counters()["beyond_proposals"] == 1

@@ -302,6 +302,7 @@ class SocialEpisodes:
             "consolidation_proposals": partner["consolidation_proposals"],
             "stepping_stones": partner["stepping_stones"],
             "internalized_goals": self.memory.n_internalized,
+            **getattr(self.partner, "human_metrics", dict)(),
         }
         keys = self.memory.keys
         reached = np.asarray(self.memory.reached, dtype=bool)

@@ -239,6 +239,10 @@ class FetchTrainer:
         self._probe: Any = None  # the fixed probe batch of q/action_gap, drawn once the replay has data
         self.memory = GoalMemory(dim, np.int8)
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
+        if config.partner.kind == "human":  # a person answers the queries through a web page
+            from hme.human.fetch import human_fetch_partner
+
+            self.social.partner = human_fetch_partner(self, config, context)
         if ensemble is not None:
             self.social.ensemble_q = partial(candidate_q_values, self.agent, ensemble)
         self._overlap: Any = None  # hme.train.overlap.OverlappedLoop with loop 'overlapped'
@@ -326,6 +330,8 @@ class FetchTrainer:
         self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
 
     def _cycle(self, act: Any) -> int:
+        if hasattr(self.social.partner, "begin_cycle"):  # the human partner's wait budget is per cycle
+            self.social.partner.begin_cycle(self._overlap is None)
         if self._overlap is not None:
             return int(self._overlap.cycle(act))
         counts = self.runner.collect(
@@ -470,6 +476,8 @@ class FetchTrainer:
             self._overlap.load_state_dict(state["overlap"])
 
     def close(self) -> None:
+        if hasattr(self.social.partner, "close"):
+            self.social.partner.close()
         if self._overlap is not None:
             self._overlap.close()
         self.evaluator.close()
