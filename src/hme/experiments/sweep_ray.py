@@ -125,7 +125,7 @@ class RayBackend:
         if started_here:
             self._connect()
         try:
-            self._warn_unsatisfiable(requests)
+            self._check_requests(requests, local=started_here and self.address is None)
             return _Gather(self, jobs, requests, on_result).run()
         finally:
             if started_here:
@@ -143,16 +143,24 @@ class RayBackend:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             raise ValueError(f"cannot connect to {where}: {type(exc).__name__}: {first}") from None
 
-    def _warn_unsatisfiable(self, requests: Sequence[tuple[float, float]]) -> None:
+    def _check_requests(self, requests: Sequence[tuple[float, float]], local: bool) -> None:
+        """Requests larger than every node: an error on a local instance, else a notice (nodes may join)."""
         nodes = [node.get("Resources", {}) for node in self.ray.nodes() if node.get("Alive")]
         for index, name in ((0, "CPU"), (1, "GPU")):
             largest = max((float(node.get(name, 0)) for node in nodes), default=0.0)
             wanted = max((request[index] for request in requests), default=0.0)
-            if wanted > largest:
-                self.on_message(
-                    f"no node of the Ray cluster has {wanted:g} {name}s (largest: {largest:g}); runs asking "
-                    f"for them wait until such a node joins (--{name.lower()}s-per-run sets the request)"
+            if wanted <= largest:
+                continue
+            flag = f"--{name.lower()}s-per-run"
+            if local:  # no node will ever join a Ray instance started for this sweep
+                raise ValueError(
+                    f"a run asks for {wanted:g} {name}s but this machine's Ray instance has {largest:g} "
+                    f"(set {flag})"
                 )
+            self.on_message(
+                f"no node of the Ray cluster has {wanted:g} {name}s (largest: {largest:g}); runs asking "
+                f"for them wait until such a node joins ({flag} sets the request)"
+            )
 
 
 class _Gather:
