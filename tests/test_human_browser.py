@@ -109,6 +109,11 @@ def test_a_person_teaches_the_maze_agent_through_the_page(
         assert first["kind"] == "frontier" and first["proposed"] in first["choices"]
         assert {"time", "episode", "known", "frontier"} <= set(first)
         assert browser.find_element(By.ID, "error").text == ""
+        wait_for(lambda: _body(browser, "query") not in ("", last), 40, "the next query")
+        browser.execute_script("submit(99999)")  # what a page that offered a wrong cell would send
+        error = wait_for(lambda: browser.find_element(By.ID, "error").text, 10, "the refusal on the page")
+        assert error.startswith("Refused (4") and "99999" in error
+        assert recorder.partners[0].service.broker.snapshot()["query"] is not None  # still open
     finally:
         recorder.close()  # the rest of the run: the simulated partner
         runner.join(60)

@@ -277,9 +277,9 @@ function renderFetch(state) {
   const n = world.n_blocks;
   const root = $("world");
   root.replaceChildren();
-  html("h2", { text: "Fetch, " + n + " blocks: where the agent is" }, root);
-  const gallery = html("div", { class: "gallery" }, root);
-  if (query && query.at_configuration) gallery.appendChild(configurationCard(query.at_configuration, n, ["where"]));
+  const at = query && query.at_configuration;
+  html("h2", { text: "Fetch, " + n + " blocks" + (at ? ": where the agent is" : "") }, root);
+  if (at) html("div", { class: "gallery" }, root).appendChild(configurationCard(at, n, ["where"]));
   html("p", {
     class: "legend",
     text: "Side view: blocks on the table or stacked; dashed outline: held in the air; " +
