@@ -286,3 +286,23 @@ def _jsonable(value: Any) -> Any:
 
 
 __all__ = ["AnswerError", "Query", "QueryBroker"]
+
+
+class WrappedPartnerState:
+    """Checkpoint state shared by the human partners: the wrapped simulated partner's state plus the
+    broker's counters under ``human`` (``simulated`` and ``service`` are set by the subclass)."""
+
+    simulated: Any
+    service: Any
+
+    def state_dict(self) -> dict[str, Any]:
+        """The simulated partner's state, plus the human counters under ``human``."""
+        return {**self.simulated.state_dict(), "human": self.service.broker.state_dict()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.simulated.load_state_dict(state)
+        if "human" in state:
+            self.service.broker.load_state_dict(state["human"])
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.simulated!r})"

@@ -17,12 +17,12 @@ answers.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable, Mapping
+from collections.abc import Callable, Hashable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hme.human.broker import AnswerError
+from hme.human.broker import AnswerError, WrappedPartnerState
 from hme.semantics.configuration import Configuration
 
 if TYPE_CHECKING:
@@ -66,7 +66,7 @@ def fetch_knowledge(memory: Any, n_blocks: int, episodes: int) -> dict[str, Any]
     }
 
 
-class HumanFetchPartner:
+class HumanFetchPartner(WrappedPartnerState):
     """The Fetch partner with a person answering its queries; see the module docstring.
 
     Args:
@@ -173,19 +173,6 @@ class HumanFetchPartner:
         self.simulated.record_proposal(kind, node)
         return node
 
-    # ------------------------------------------------------------------ state
-
-    def state_dict(self) -> dict[str, Any]:
-        """The simulated partner's state, plus the human counters under ``human``."""
-        return {**self.simulated.state_dict(), "human": self.service.broker.state_dict()}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.simulated.load_state_dict(state)
-        if "human" in state:
-            self.service.broker.load_state_dict(state["human"])
-
-    def __repr__(self) -> str:
-        return f"HumanFetchPartner({self.simulated!r})"
 
 
 def human_fetch_partner(trainer: Any, config: Any, context: Any) -> HumanFetchPartner:

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hme.human.broker import AnswerError
+from hme.human.broker import AnswerError, WrappedPartnerState
 
 if TYPE_CHECKING:
     from hme.envs.maze_layouts import MazeLayout
@@ -66,7 +66,7 @@ def _cell(raw: Any, what: str) -> int:
     return raw
 
 
-class HumanMazePartner:
+class HumanMazePartner(WrappedPartnerState):
     """The maze partner with a person answering its queries; see the module docstring.
 
     Args:
@@ -175,19 +175,6 @@ class HumanMazePartner:
         self.simulated.record_proposal("beyond", len(answer))
         return list(answer)
 
-    # ------------------------------------------------------------------ state
-
-    def state_dict(self) -> dict[str, Any]:
-        """The simulated partner's state, plus the human counters under ``human``."""
-        return {**self.simulated.state_dict(), "human": self.service.broker.state_dict()}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.simulated.load_state_dict(state)
-        if "human" in state:
-            self.service.broker.load_state_dict(state["human"])
-
-    def __repr__(self) -> str:
-        return f"HumanMazePartner({self.simulated!r})"
 
 
 def human_maze_partner(trainer: Any, config: Any, context: Any) -> HumanMazePartner:
