@@ -1,4 +1,7 @@
-"""Overrides that shrink a Fetch preset to a few seconds, shared by the Fetch trainer tests."""
+"""Overrides that shrink a Fetch preset to a few seconds, and the row comparison, shared by the Fetch
+trainer tests."""
+
+import math
 
 SMALL_FETCH = [
     "trainer.worlds=2",
@@ -24,3 +27,16 @@ SMALL_HME = [
     "trainer.competence.hidden=16",
 ]
 """SMALL_FETCH plus the active-query settings of the HME presets."""
+
+
+def comparable_rows(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    """Metrics rows without the timing columns (``wall_s``, ``profile/*``), NaN replaced by a marker so
+    that rows compare with ==."""
+    return [
+        {
+            key: ("nan" if isinstance(value, float) and math.isnan(value) else value)
+            for key, value in row.items()
+            if key != "wall_s" and not key.startswith("profile/")
+        }
+        for row in rows
+    ]

@@ -6,13 +6,12 @@ networks, real run directories.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fetch_settings import SMALL_FETCH
+from fetch_settings import SMALL_FETCH, comparable_rows
 from hme.experiments.config import ConfigError
 from hme.experiments.presets import resolve
 from hme.train.run_dir import read_metrics
@@ -25,16 +24,7 @@ def _config(preset: str, epochs: int, extra: tuple[str, ...] = ()):
     return resolve(preset, "tiny", [*SMALL, *extra], seed=3, epochs=epochs)
 
 
-def _comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
-    """Rows without the timing columns; NaN replaced by a marker so rows compare with ==."""
-    return [
-        {
-            key: ("nan" if isinstance(value, float) and math.isnan(value) else value)
-            for key, value in row.items()
-            if key != "wall_s" and not key.startswith("profile/")
-        }
-        for row in rows
-    ]
+_comparable = comparable_rows
 
 
 def test_presets_resolve_at_every_scale() -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fetch_settings import SMALL_HME
+from fetch_settings import SMALL_HME, comparable_rows
 from hme.experiments.presets import resolve
 from hme.train.run_dir import read_metrics
 from hme.train.runner import resume_config, run
@@ -47,15 +47,7 @@ def _last(root: Path) -> dict[str, float]:
     return read_metrics(root / "metrics.csv")[-1]
 
 
-def _comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
-    return [
-        {
-            key: ("nan" if isinstance(value, float) and math.isnan(value) else value)
-            for key, value in row.items()
-            if key != "wall_s" and not key.startswith("profile/")
-        }
-        for row in rows
-    ]
+_comparable = comparable_rows
 
 
 @pytest.mark.parametrize("scale", ["tiny", "paper"])

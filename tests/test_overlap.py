@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from fetch_settings import SMALL_FETCH, SMALL_HME
+from fetch_settings import SMALL_FETCH, SMALL_HME, comparable_rows
 from hme.experiments.config import ConfigError
 from hme.experiments.presets import resolve
 from hme.train.run_dir import read_metrics, read_status
@@ -28,16 +28,7 @@ def _config(preset: str, epochs: int, extra: tuple[str, ...] = (), small: list[s
     return resolve(preset, "tiny", [*small, *extra], seed=3, epochs=epochs)
 
 
-def _comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
-    """Rows without the timing columns; NaN replaced by a marker so rows compare with ==."""
-    return [
-        {
-            key: ("nan" if isinstance(value, float) and math.isnan(value) else value)
-            for key, value in row.items()
-            if key != "wall_s" and not key.startswith("profile/")
-        }
-        for row in rows
-    ]
+_comparable = comparable_rows
 
 
 def _trainer(preset: str, extra: tuple[str, ...] = (), small: list[str] = SMALL_FETCH):
