@@ -176,10 +176,9 @@ class GoalMemory:
         n = len(self)
         if n == 0:
             raise ValueError("cannot sample from an empty goal memory: no goal is known yet")
-        known = position >= 0
-        choices = np.where(known, n - 1, n) if n > 1 else np.ones(position.size, dtype=np.int64)
-        index = np.floor(rng.random(position.size) * choices).astype(np.int64)
-        index += known & (n > 1) & (index >= position)
+        excluded = (position >= 0) & (n > 1)  # a known start is skipped, unless it is the only goal
+        index = np.floor(rng.random(position.size) * np.where(excluded, n - 1, n)).astype(np.int64)
+        index += excluded & (index >= position)
         return self.batch(index)
 
     def least_visited(self, n: int, rng: np.random.Generator | None = None) -> GoalBatch:

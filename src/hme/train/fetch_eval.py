@@ -130,20 +130,8 @@ class Evaluator:
             obs, _ = env.reset(seed=seeds, options={"goals": goals})
         goal_codes = pack_configurations(goals, check=False)
         starts = pack_configurations(obs["achieved_goal"], check=False)
-        for _ in range(MAX_RESAMPLES if nontrivial else 0):
-            satisfied = starts == goal_codes
-            if not satisfied.any():
-                break
-            seeds = rng.integers(0, 2**31 - 1, size=env.num_envs)
-            with profile("physics"):
-                obs, _ = env.reset(seed=seeds, options={"reset_mask": satisfied})
-            starts = pack_configurations(obs["achieved_goal"], check=False)
-        else:
-            if nontrivial and (starts == goal_codes).any():
-                raise RuntimeError(
-                    f"no start that leaves the goal unsatisfied in {MAX_RESAMPLES} resets; "
-                    "is the goal the only coplanar start configuration?"
-                )
+        if nontrivial:
+            obs, starts = self._redraw_satisfied(env, obs, starts, goal_codes, rng, profile)
         if s.protocol == "direct":
             batch, _ = run_rollout(env, obs, act, s.direct_steps, s.stability_window, profile, self.on_step)
             reached = batch.first_success_step > 0
@@ -154,6 +142,31 @@ class Evaluator:
             paths = plan_paths(starts.tolist(), goal_codes.tolist(), graph, planner, rng=None)
         success, final = self._follow(env, obs, paths, act, profile)
         return success, starts, final
+
+    @staticmethod
+    def _redraw_satisfied(
+        env: FetchManipulateVectorEnv,
+        obs: dict[str, np.ndarray],
+        starts: np.ndarray,
+        goal_codes: np.ndarray,
+        rng: np.random.Generator,
+        profile: Profile,
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Reset again (new seeds) the worlds whose start already satisfies their goal, until none does."""
+        for attempt in range(MAX_RESAMPLES + 1):
+            satisfied = starts == goal_codes
+            if not satisfied.any():
+                return obs, starts
+            if attempt == MAX_RESAMPLES:
+                break
+            seeds = rng.integers(0, 2**31 - 1, size=env.num_envs)
+            with profile("physics"):
+                obs, _ = env.reset(seed=seeds, options={"reset_mask": satisfied})
+            starts = pack_configurations(obs["achieved_goal"], check=False)
+        raise RuntimeError(
+            f"no start that leaves the goal unsatisfied in {MAX_RESAMPLES} resets; "
+            "is the goal the only coplanar start configuration?"
+        )
 
     def _follow(
         self,

@@ -42,6 +42,7 @@ from hme.agent.competence import CompetenceConfig
 from hme.agent.learning_progress import ActiveQueryConfig
 from hme.experiments.config import RunConfig
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
+from hme.rl.her import goal_statistics
 from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
 from hme.train.fetch_social import GoalSourceConfig, SocialConfig, SocialEpisodes
@@ -188,7 +189,7 @@ class FetchTrainer:
         from hme.agent.semantic_graph import SemanticGraph
         from hme.agent.value_disagreement import build_q_ensemble, candidate_q_values, vds_auxiliary
         from hme.envs.fetch_core import ACTION_DIM, observation_dim
-        from hme.rl.her import MultiCriteriaRelabeler, goal_statistics
+        from hme.rl.her import MultiCriteriaRelabeler
         from hme.rl.networks import build_actor_critic
         from hme.rl.normalizer import RunningNormalizer
         from hme.rl.replay import RolloutReplay
@@ -235,7 +236,6 @@ class FetchTrainer:
             s.replay.capacity_transitions, s.rollout_length, obs_dim, dim, ACTION_DIM, achieved_dtype=np.int8
         )
         self.sampler = MultiCriteriaRelabeler(s.n_blocks, s.her.strategy, s.her.k, s.her.reward)
-        self._goal_statistics = goal_statistics
         self._probe: Any = None  # the fixed probe batch of q/action_gap, drawn once the replay has data
         self.memory = GoalMemory(dim, np.int8)
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
@@ -360,7 +360,7 @@ class FetchTrainer:
         with self.profile("updates"):
             for _ in range(self.settings.updates_per_cycle):
                 batch = self.sampler.sample(self.replay, self.agent.config.batch_size, self.her_rng)
-                stats = self._goal_statistics(batch)
+                stats = goal_statistics(batch)
                 for key, value in (*self.agent.update(batch).items(), *stats.items()):
                     self._losses.setdefault(key, []).append(value)
                 self.counters["updates"] += 1
