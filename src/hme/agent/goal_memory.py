@@ -143,6 +143,21 @@ class GoalMemory:
         """Boolean membership of each key, shape ``(len(keys),)``."""
         return self.indices_of(keys) >= 0
 
+    def first_reaches(self, keys: Sequence[Hashable] | np.ndarray) -> np.ndarray:
+        """Boolean ``(B,)``: True at the first occurrence of each key not reached stably yet (unknown, or
+        only internalized). Called before :meth:`add_reached` with the same keys, it says which goals that
+        call reaches for the first time (its own return value leaves out internalized goals)."""
+        key_list = as_key_list(keys)
+        position = self.indices_of(key_list)
+        reached = self._reached
+        first = np.zeros(len(key_list), dtype=bool)
+        seen: set[Hashable] = set()
+        for i, (key, index) in enumerate(zip(key_list, position.tolist(), strict=True)):
+            if key not in seen and (index < 0 or not reached[index]):
+                first[i] = True
+            seen.add(key)
+        return first
+
     def batch(self, indices: np.ndarray | Sequence[int]) -> GoalBatch:
         """The goals at insertion ``indices``."""
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)

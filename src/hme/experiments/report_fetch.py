@@ -9,6 +9,11 @@
   ``ended/<class>`` (episodes ending in the class, what the paper counts) when logged, else
   ``discovered/<class>``.
 * Figure 4: per-class SR (``sr/<class>``) against episodes, one panel per preset.
+* Time to first discovery: from each run's ``discoveries.csv`` (:mod:`hme.train.discoveries`), the env step
+  of its first discovery of each class: one point per seed and preset (``fig_time_to_discovery.png``), and
+  a table of mean ± std over the seeds that discovered the class, how many did, and a Welch t-test against
+  ``individual`` (else the reference preset) when both sides have 2 such seeds; also written as
+  ``time_to_discovery.json``.
 
 The trainer adds columns progressively, so every column may be missing: a run without
 ``social_fraction`` (an individual run, or one written before the column existed) counts as 0 social
@@ -19,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,9 +45,11 @@ from hme.experiments.report import (
     register_report_section,
     single_seed_note,
     table_json,
+    welch,
 )
-from hme.goals.evaluation import CLASS_NAMES
-from hme.train.run_dir import write_json
+from hme.goals.evaluation import CLASS_NAMES, class_names
+from hme.goals.partner import OTHER_CLASS
+from hme.train.run_dir import RunPaths, write_json
 
 HARD_CLASSES: tuple[str, ...] = ("S3", "S2&S3", "S4", "S5")
 """The classes of the paper's Figures 3 and 5 (hardly discovered by random actions)."""
@@ -113,6 +120,213 @@ def table2_markdown(
 def table2_json(table: Mapping[str, Mapping[str, FinalStats]], reference: str | None) -> dict[str, Any]:
     """Table 2 as plain data (fractions, not percentages); NaN written as null."""
     return {"reference": reference, "alpha": ALPHA, "rows": table_json(table)}
+
+
+# ---------------------------------------------------------------------------------- time to first discovery
+DISCOVERY_REFERENCE = "individual"
+"""The preset the first-discovery times are tested against (the report's reference when it has no runs)."""
+
+
+@dataclass(frozen=True)
+class FirstDiscoveryStats:
+    """One preset's env steps of first discovery of one class, over its runs that have ``discoveries.csv``.
+
+    ``values`` and ``seeds``: the runs that discovered the class (seed order); ``runs``: all runs with the
+    file, so ``runs - len(values)`` runs never discovered it. ``t``, ``p``: Welch against the reference."""
+
+    group: str
+    label: str
+    values: np.ndarray
+    seeds: tuple[int, ...]
+    runs: int
+    t: float = math.nan
+    p: float = math.nan
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.values)) if len(self.values) else math.nan
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.values, ddof=1)) if len(self.values) > 1 else math.nan
+
+    @property
+    def significant(self) -> bool:
+        return bool(self.p < ALPHA)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON data (NaN written as null)."""
+
+        def number(value: float) -> float | None:
+            return None if math.isnan(value) else float(value)
+
+        return {
+            "values": [int(v) for v in self.values],
+            "seeds": list(self.seeds),
+            "discovered": len(self.values),
+            "runs": self.runs,
+            "mean": number(self.mean),
+            "std": number(self.std),
+            "t": number(self.t),
+            "p": number(self.p),
+            "significant": self.significant,
+        }
+
+
+def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
+    """The env step of the run's first discovery of each class, or None when it has no ``discoveries.csv``."""
+    from hme.train.discoveries import read_discoveries
+
+    path = RunPaths(record.path).discoveries
+    if not path.is_file():
+        return None
+    first: dict[str, int] = {}
+    for row in read_discoveries(path):
+        first[row.label] = min(first.get(row.label, row.env_step), row.env_step)
+    return first
+
+
+def discovery_classes(groups: Mapping[str, Sequence[RunRecord]], found: Sequence[str]) -> list[str]:
+    """The classes of the table: those of the runs' block counts and those ``found`` in the files, in
+    :data:`CLASS_NAMES` order, ``other`` last."""
+    labels = set(found)
+    for records in groups.values():
+        for record in records:
+            n_blocks = (record.config.get("trainer") or {}).get("n_blocks")
+            if isinstance(n_blocks, int):
+                labels.update(class_names(n_blocks))
+    return [name for name in (*CLASS_NAMES, OTHER_CLASS) if name in labels]
+
+
+def discovery_table(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None
+) -> tuple[dict[str, dict[str, FirstDiscoveryStats]], str | None, list[str]]:
+    """``({class: {preset: FirstDiscoveryStats}}, reference, runs without the file)``: presets with at least
+    one ``discoveries.csv``; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``."""
+    steps: dict[str, list[tuple[int, dict[str, int]]]] = {}
+    missing: list[str] = []
+    for name, records in groups.items():
+        for record in records:
+            first = first_discovery_steps(record)
+            if first is None:
+                missing.append(f"{name} seed {record.seed}")
+            else:
+                steps.setdefault(name, []).append((record.seed, first))
+    reference = DISCOVERY_REFERENCE if DISCOVERY_REFERENCE in steps else reference
+    if reference not in steps:
+        reference = None
+    found = [label for runs in steps.values() for _, first in runs for label in first]
+    table: dict[str, dict[str, FirstDiscoveryStats]] = {}
+    for label in discovery_classes(groups, found):
+        row = {}
+        for name, runs in steps.items():
+            hits = [(seed, first[label]) for seed, first in runs if label in first]
+            values = np.array([step for _, step in hits], dtype=np.int64)
+            row[name] = FirstDiscoveryStats(name, label, values, tuple(seed for seed, _ in hits), len(runs))
+        if reference is not None:
+            base = row[reference].values
+            for name, stats in row.items():
+                if name != reference:
+                    t, p = welch(stats.values.astype(float), base.astype(float))
+                    row[name] = replace(stats, t=t, p=p)
+        table[label] = row
+    return table, reference, missing
+
+
+def _steps(value: float) -> str:
+    return f"{value:.3g}"
+
+
+def discovery_markdown(table: Mapping[str, Mapping[str, FirstDiscoveryStats]], reference: str | None) -> str:
+    """One row per class, one column per preset: ``mean ± std (k/n)`` env steps of first discovery."""
+    names = list(next(iter(table.values()))) if table else []
+    header = ["class", *[name + (" (reference)" if name == reference else "") for name in names]]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label, row in table.items():
+        cells = []
+        for name in names:
+            stats = row[name]
+            found = f"{len(stats.values)}/{stats.runs}"
+            if not len(stats.values):
+                cells.append(f"not discovered ({found})")
+                continue
+            cell = _steps(stats.mean) + (f" ± {_steps(stats.std)}" if len(stats.values) > 1 else "")
+            cell += f" ({found}"
+            if not math.isnan(stats.p):
+                cell += f", p={stats.p:.3g}{'*' if stats.significant else ''}"
+            cells.append(cell + ")")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_first_discoveries(table: Mapping[str, Mapping[str, FirstDiscoveryStats]], path: Path) -> Path:
+    """Env steps of first discovery per class (x), one point per seed, one colour and offset per preset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [label for label, row in table.items() if any(len(s.values) for s in row.values())]
+    names = list(next(iter(table.values()))) if table else []
+    figure, ax = plt.subplots(figsize=(1.8 + 0.9 * len(labels) * max(1, len(names)) / 2, 4.0), dpi=100)
+    width = 0.8 / max(1, len(names))
+    for k, name in enumerate(names):
+        xs, ys = [], []
+        for i, label in enumerate(labels):
+            values = table[label][name].values
+            xs += [i - 0.4 + width * (k + 0.5)] * len(values)
+            ys += values.tolist()
+        runs = next(iter(table.values()))[name].runs
+        ax.scatter(xs, ys, s=18, alpha=0.8, label=f"{name} (n={runs})")
+    ax.set_xticks(np.arange(len(labels)))
+    ax.set_xticklabels(labels)
+    ax.set_xlim(-0.6, len(labels) - 0.4)
+    if labels:
+        ax.set_yscale("log")
+    ax.set_xlabel("class")
+    ax.set_ylabel("env steps at first discovery")
+    ax.set_title("Time to first discovery (one point per seed)")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize="x-small")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    plt.close(figure)
+    return path
+
+
+def discovery_section(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+) -> ReportSection:
+    """The time-to-first-discovery figure and table (``time_to_discovery.json`` too)."""
+    title = "Fetch: time to first discovery"
+    table, reference, missing = discovery_table(groups, reference)
+    if not table or not any(row for row in table.values()):
+        return ReportSection(title, "Not drawn: no run has a `discoveries.csv`.\n")
+    write_json(
+        out / "time_to_discovery.json",
+        {
+            "reference": reference,
+            "alpha": ALPHA,
+            "rows": {label: {name: s.to_json() for name, s in row.items()} for label, row in table.items()},
+        },
+    )
+    text = discovery_markdown(table, reference) + (
+        "\nEnv steps (all worlds, to the end of the rollout that first reached a configuration of the class "
+        "stably) from each run's `discoveries.csv`: mean ± std (sample std) over the seeds that discovered "
+        "the class, (k/n): k of the n seeds with the file discovered it (the others never did, within their "
+        "budget)"
+    )
+    if reference is not None:
+        text += (
+            f"; p: Welch t-test against `{reference}` (scipy, unequal variances), when both have at least 2 "
+            f"seeds that discovered the class, * when p < {ALPHA}"
+        )
+    text += ".\n"
+    if missing:
+        text += "\nNo `discoveries.csv` (left out): " + ", ".join(missing) + ".\n"
+    figure = plot_first_discoveries(table, out / "fig_time_to_discovery.png")
+    return ReportSection(title, text, [figure])
 
 
 # ---------------------------------------------------------------------------------------------- figures
@@ -278,6 +492,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
             f"No data for {', '.join(absent)} (the class needs more blocks, or the column is not logged).\n"
         )
     sections.append(ReportSection("Fetch: Figures 3 and 5 (discoveries)", text, figures_35))
+    sections.append(discovery_section(groups, reference, out))
 
     per_preset = []
     for group, records in groups.items():
@@ -303,10 +518,16 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
 register_report_section("fetch", fetch_sections)
 
 __all__ = [
+    "DISCOVERY_REFERENCE",
     "HARD_CLASSES",
     "TABLE2_ROWS",
+    "FirstDiscoveryStats",
+    "discovery_section",
+    "discovery_table",
     "fetch_sections",
+    "first_discovery_steps",
     "plot_final_bars",
+    "plot_first_discoveries",
     "plot_panels",
     "table2",
     "table2_json",

@@ -27,7 +27,7 @@ import numpy as np
 from hme.agent.semantic_graph import cap_path
 from hme.agent.stability import reached_stably
 from hme.semantics.configuration import pack_configurations, unpack_configurations
-from hme.train.fetch_social import BEYOND, EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
+from hme.train.fetch_social import EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -86,6 +86,13 @@ class RolloutBatch(NamedTuple):
     """(K,) the configuration was unchanged over the last ``stability_window`` entries."""
     first_success_step: np.ndarray
     """(K,) first step t in 1..T whose configuration equals the goal, or -1 (early-stop evaluation)."""
+    phase: np.ndarray | None = None
+    """(K,) int8 phase of each world's episode during the rollout (names:
+    :data:`hme.train.fetch_social.PHASE_NAMES`); set by :meth:`EpisodeRunner.collect`, None elsewhere."""
+    episode: np.ndarray | None = None
+    """(K,) int64 number of each world's episode in the run: 1-based, in the order episodes start (worlds in
+    index order within a rollout), as the ``episodes`` counter counts them; set by
+    :meth:`EpisodeRunner.collect`, None elsewhere."""
 
     def codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Packed codes of start configuration, goal and end configuration, each (K,) int64."""
@@ -258,7 +265,8 @@ class EpisodeRunner:
         episodes_so_far: int = 0,
     ) -> CycleCounts:
         """Run ``rollouts_per_world`` batched rollouts; ``on_rollout`` receives each batch (it updates the
-        goal memory, the graph, the replay and the normaliser) before the next rollout is planned.
+        goal memory, the graph, the replay and the normaliser) before the next rollout is planned, with
+        the ``phase`` and ``episode`` of every world set.
 
         ``social`` given: each starting episode may be social (Algorithm 2, :mod:`hme.train.fetch_social`);
         a world that reaches its frontier goal then pursues the partner's beyond goal for one rollout, and
@@ -268,11 +276,13 @@ class EpisodeRunner:
         pending: list[list[Hashable]] = [[] for _ in range(k)]
         in_episode = np.zeros(k, dtype=bool)
         phase = np.full(k, INDIVIDUAL, dtype=np.int8)
+        number = np.zeros(k, dtype=np.int64)
         episodes = 0
         obs: dict[str, np.ndarray] | None = None
         for rollout in range(rollouts_per_world):
             with profile("bookkeeping"):
                 starting = ~in_episode
+                number[starting] = episodes_so_far + episodes + np.arange(1, int(starting.sum()) + 1)
                 episodes += int(starting.sum())
             obs = self._start_episodes(
                 starting, obs, memory, graph, rng, pending, profile, social, phase, episodes_so_far + episodes
@@ -287,7 +297,7 @@ class EpisodeRunner:
                 act if social is None or not exploring.any() else explore_act(act, exploring, social.rng)
             )
             batch, obs = run_rollout(self.env, obs, rollout_act, self.horizon, self.stability_window, profile)
-            on_rollout(batch)
+            on_rollout(batch._replace(phase=phase.copy(), episode=number.copy()))
             with profile("bookkeeping"):
                 in_episode = batch.success & np.array([bool(p) for p in pending])
                 if social is not None:
@@ -367,7 +377,7 @@ class EpisodeRunner:
             key = social.beyond(batch.achieved[world, -1])
             if key is not None:
                 pending[world] = [key]
-                phase[world] = BEYOND
+                phase[world] = social.beyond_phase(key)
                 in_episode[world] = True
         stones = np.flatnonzero(done & (phase == STEPPING_STONE))
         if stones.size:

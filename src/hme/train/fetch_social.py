@@ -41,9 +41,20 @@ if TYPE_CHECKING:
 
 STATE_VERSION = 1
 
-INDIVIDUAL, FRONTIER, BEYOND, STEPPING_STONE, EXPLORE = 0, 1, 2, 3, 4
-"""A world's episode phase: individual; social on the way to the frontier, or pursuing a beyond goal;
-Go-Explore on the way to its stepping stone, or exploring with random actions."""
+INDIVIDUAL, FRONTIER, BEYOND, STEPPING_STONE, EXPLORE, CONSOLIDATION = 0, 1, 2, 3, 4, 5
+"""A world's episode phase: individual; social on the way to the frontier, or pursuing a beyond goal (a
+consolidation goal when the partner fell back to a successor the agent already reached, pursued the same
+way); Go-Explore on the way to its stepping stone, or exploring with random actions."""
+
+PHASE_NAMES: dict[int, str] = {
+    INDIVIDUAL: "individual",
+    FRONTIER: "frontier",
+    BEYOND: "beyond",
+    CONSOLIDATION: "consolidation",
+    STEPPING_STONE: "stepping_stone",
+    EXPLORE: "explore",
+}
+"""The name of each phase (the ``source`` column of ``discoveries.csv``)."""
 
 
 class GoalSourceConfig(BaseModel):
@@ -270,6 +281,13 @@ class SocialEpisodes:
         self.counts["beyond_attempts"] += 1
         return self._tell(self.partner.propose_beyond(configuration))
 
+    def beyond_phase(self, key: Hashable) -> int:
+        """BEYOND, or CONSOLIDATION when the agent has already reached the proposed goal ``key`` stably: the
+        partner, which observes the same stable configurations as the goal memory, proposes a reached
+        successor only when every successor is reached. No draw; the phase only labels the rollout."""
+        index = int(self.memory.indices_of([key])[0])
+        return CONSOLIDATION if index >= 0 and bool(self.memory.reached[index]) else BEYOND
+
     def _tell(self, node: Any) -> Hashable | None:
         """Internalize a proposed goal-space node (if enabled); its packed code is the goal key."""
         if node is None:
@@ -342,9 +360,11 @@ class SocialEpisodes:
 
 __all__ = [
     "BEYOND",
+    "CONSOLIDATION",
     "EXPLORE",
     "FRONTIER",
     "INDIVIDUAL",
+    "PHASE_NAMES",
     "STEPPING_STONE",
     "GoalSourceConfig",
     "SocialConfig",

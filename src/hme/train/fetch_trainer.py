@@ -6,7 +6,8 @@ One learner process (``torch.set_num_threads(1)`` on the CPU). Epoch = ``cycles_
    ``rollout_length`` steps, episode after episode, each episode a planner path towards a goal drawn
    uniformly from the known goals (:mod:`hme.train.fetch_episodes`); after each batched rollout the goal
    memory (configurations reached stably), the semantic graph (edges, EMA success rates), the replay
-   (float32 observations, int8 configurations) and the observation normaliser take the new data;
+   (float32 observations, int8 configurations) and the observation normaliser take the new data, and the
+   configurations reached stably for the first time go to ``discoveries.csv`` (:mod:`hme.train.discoveries`);
 2. update: ``updates_per_cycle`` SAC updates on batches of ``sac.batch_size`` transitions relabelled by
    multi-criteria HER.
 
@@ -43,9 +44,10 @@ from hme.agent.learning_progress import ActiveQueryConfig
 from hme.experiments.config import RunConfig
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.her import goal_statistics
+from hme.train.discoveries import WARMUP, DiscoveryLog
 from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
-from hme.train.fetch_social import GoalSourceConfig, SocialConfig, SocialEpisodes
+from hme.train.fetch_social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
 from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
 
 
@@ -276,6 +278,11 @@ class FetchTrainer:
         )
         self.profile = Profile()
         self.counters = {"episodes": 0, "env_steps": 0, "updates": 0, "rollouts": 0, "warmup_episodes": 0}
+        self.discoveries = DiscoveryLog(
+            None if context.paths is None else context.paths.discoveries, s.n_blocks
+        )
+        self._warming_up = False
+        self._cycle_env_steps = 0  # env steps stored in the running cycle, not yet in counters["env_steps"]
         self._losses: dict[str, list[float]] = {}
         self._epoch_rollouts = np.zeros(4, dtype=np.int64)  # rollouts, successful, stable, goal = start
 
@@ -311,7 +318,9 @@ class FetchTrainer:
         with (profile or self.profile)("bookkeeping"):
             starts, goals, ends = batch.codes()
             stable = batch.stable
+            self._cycle_env_steps += batch.action.shape[0] * batch.action.shape[1]
             if stable.any():
+                self._log_discoveries(batch, ends, stable)
                 self.memory.add_reached(ends[stable], batch.achieved[stable, -1])
                 self.social.observe(batch.achieved[stable, -1])
             if self.settings.planner == "graph":
@@ -323,6 +332,19 @@ class FetchTrainer:
             self._epoch_rollouts += np.array(
                 [len(stable), batch.success.sum(), stable.sum(), (starts == goals).sum()]
             )
+
+    def _log_discoveries(self, batch: RolloutBatch, ends: np.ndarray, stable: np.ndarray) -> None:
+        """Keep a ``discoveries.csv`` row for each configuration ``batch`` reaches stably for the first time
+        (called before the goal memory takes the batch; reads, never draws)."""
+        worlds = np.flatnonzero(stable)[self.memory.first_reaches(ends[stable])]
+        if not worlds.size:
+            return
+        phase = np.full(len(stable), INDIVIDUAL) if batch.phase is None else batch.phase
+        sources = [WARMUP if self._warming_up else PHASE_NAMES[int(p)] for p in phase[worlds]]
+        episode = np.full(len(stable), self.counters["episodes"]) if batch.episode is None else batch.episode
+        episodes = episode[worlds]
+        env_step = self.counters["env_steps"] + self._cycle_env_steps
+        self.discoveries.record(ends[worlds], episodes, env_step, sources)
 
     def _merge(self, batch: RolloutBatch) -> None:
         """The replay and the observation normaliser take one batched rollout."""
@@ -354,6 +376,7 @@ class FetchTrainer:
         self.counters["episodes"] += counts.episodes
         self.counters["rollouts"] += counts.rollouts
         self.counters["env_steps"] += counts.env_steps
+        self._cycle_env_steps = 0
 
     def _update(self) -> None:
         """The cycle's SAC updates on HER-relabelled batches of the replay."""
@@ -372,14 +395,18 @@ class FetchTrainer:
                 self.queries.update(self.counters["episodes"], self.memory.goals, competence, self.social.rng)
 
     def train_epoch(self, epoch: int) -> dict[str, float]:
-        """Warm-up (once, before the first cycle), then ``cycles_per_epoch`` cycles."""
+        """Warm-up (once, before the first cycle), then ``cycles_per_epoch`` cycles; the epoch's discoveries
+        are appended to ``discoveries.csv`` (hme.train.discoveries)."""
         self.social.allowed = False  # no social episode during warm-up
+        self._warming_up = True
         while self.counters["warmup_episodes"] < self.settings.warmup_episodes:
             self.counters["warmup_episodes"] += self._cycle(self._random_act)
+        self._warming_up = False
         self.social.allowed = True
         for _ in range(self.settings.cycles_per_epoch):
             self._cycle(self.act)
         self.runner.settle()
+        self.discoveries.flush(epoch)
         losses = {key: float(np.mean(values)) for key, values in sorted(self._losses.items())}
         self._losses = {}
         rollouts, successful, stable, trivial = self._epoch_rollouts.tolist()

@@ -4,6 +4,7 @@ Layout of a run directory::
 
     config.json            the resolved RunConfig
     metrics.csv            one row per evaluation (epoch 0 = before training)
+    discoveries.csv        Fetch: one row per configuration first reached stably (hme.train.discoveries)
     status.json            epoch of the latest checkpoint, the budget, finished or not
     log.txt                the run's log
     tensorboard/           TensorBoard events (every metrics column, global_step = epoch)
@@ -25,7 +26,7 @@ import logging
 import math
 import os
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -61,6 +62,10 @@ class RunPaths:
     @property
     def metrics(self) -> Path:
         return self.root / "metrics.csv"
+
+    @property
+    def discoveries(self) -> Path:
+        return self.root / "discoveries.csv"
 
     @property
     def status(self) -> Path:
@@ -141,9 +146,11 @@ def read_status(root: Path) -> dict[str, Any] | None:
 
 
 def format_value(value: Any) -> str:
-    """A metrics cell: ints as ints, floats with ``repr`` (exact round trip), NaN as ``nan``."""
+    """A metrics cell: ints as ints, floats with ``repr`` (exact round trip), NaN as ``nan``, text as is."""
     if value is None:
         return ""
+    if isinstance(value, str):
+        return value
     if isinstance(value, bool):
         return str(int(value))
     if isinstance(value, int):
@@ -159,11 +166,13 @@ class MetricsFile:
 
     A row with a column the file does not have yet rewrites the file atomically with the union of
     the columns (older rows get empty cells). Column order: :data:`LEADING_COLUMNS`, then first seen.
+    Any table with an ``epoch`` column (``discoveries.csv``) uses it too, so that :meth:`truncate_after`
+    drops its rows written after a checkpoint; ``columns`` are the header of a file not written yet.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, columns: Sequence[str] = ()) -> None:
         self.path = Path(path)
-        self.columns: list[str] = []
+        self.columns: list[str] = list(columns)
         if self.path.is_file():
             with self.path.open(newline="", encoding="utf-8") as handle:
                 header = next(csv.reader(handle), None)
@@ -171,12 +180,20 @@ class MetricsFile:
 
     def append(self, row: Mapping[str, Any]) -> None:
         """Append one row (flushed and fsynced before returning)."""
-        new = [key for key in row if key not in self.columns]
+        self.extend([row])
+
+    def extend(self, rows: Sequence[Mapping[str, Any]]) -> None:
+        """Append rows (one fsync for all); a file not written yet gets its header even with no rows."""
+        new = list(dict.fromkeys(key for row in rows for key in row if key not in self.columns))
         if new or not self.path.is_file():
-            self._rewrite(self.read_raw(), extra_columns=new, last=row)
+            self._rewrite(self.read_raw(), extra_columns=new, last=rows)
+            return
+        if not rows:
             return
         with self.path.open("a", newline="", encoding="utf-8") as handle:
-            csv.writer(handle).writerow([format_value(row.get(column)) for column in self.columns])
+            writer = csv.writer(handle)
+            for row in rows:
+                writer.writerow([format_value(row.get(column)) for column in self.columns])
             handle.flush()
             os.fsync(handle.fileno())
 
@@ -185,7 +202,7 @@ class MetricsFile:
         rows = self.read_raw()
         kept = [row for row in rows if int(row["epoch"]) <= epoch]
         if len(kept) != len(rows):
-            self._rewrite(kept, extra_columns=[], last=None)
+            self._rewrite(kept, extra_columns=[])
         return len(rows) - len(kept)
 
     def read_raw(self) -> list[dict[str, str]]:
@@ -196,7 +213,10 @@ class MetricsFile:
             return list(csv.DictReader(handle))
 
     def _rewrite(
-        self, rows: list[dict[str, str]], extra_columns: list[str], last: Mapping[str, Any] | None
+        self,
+        rows: list[dict[str, str]],
+        extra_columns: list[str],
+        last: Sequence[Mapping[str, Any]] = (),
     ) -> None:
         columns = list(self.columns) + list(extra_columns)
         leading = [c for c in LEADING_COLUMNS if c in columns]
@@ -206,8 +226,8 @@ class MetricsFile:
         writer.writerow(columns)
         for row in rows:
             writer.writerow([row.get(column) or "" for column in columns])
-        if last is not None:
-            writer.writerow([format_value(last.get(column)) for column in columns])
+        for row in last:
+            writer.writerow([format_value(row.get(column)) for column in columns])
         atomic_write_text(self.path, buffer.getvalue())
         self.columns = columns
 

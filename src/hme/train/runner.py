@@ -238,11 +238,12 @@ def _run_logged(
         raise ConfigError(
             f"{paths.root} has already done {start_epoch} epochs, more than the requested {config.epochs}"
         )
-    dropped = metrics.truncate_after(start_epoch)
-    if dropped:
-        logger.info(
-            "dropped %d metrics row(s) written after the checkpoint of epoch %d", dropped, start_epoch
-        )
+    for name, table in (("metrics", metrics), ("discoveries", MetricsFile(paths.discoveries))):
+        dropped = table.truncate_after(start_epoch)
+        if dropped:
+            logger.info(
+                "dropped %d %s row(s) written after the checkpoint of epoch %d", dropped, name, start_epoch
+            )
     writer = SummaryWriter(
         log_dir=str(paths.tensorboard), purge_step=max(start_epoch + 1, 0) if resume else None
     )

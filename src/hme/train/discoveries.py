@@ -1,0 +1,131 @@
+"""The discovery log of a Fetch run: ``discoveries.csv``, one row per configuration first reached stably.
+
+A configuration is *discovered* by the first rollout that ends stably in it, by the rule that marks it
+reached in the goal memory (:meth:`hme.agent.goal_memory.GoalMemory.first_reaches`); a goal the partner
+told before (internalized) is discovered when it is first reached. Columns (:data:`DISCOVERY_COLUMNS`):
+
+* ``epoch``: the epoch whose training reached it (the random warm-up runs in epoch 1);
+* ``episode``: the number of the episode that reached it (1-based, in the order episodes start, worlds in
+  index order within a batched rollout: the ``episodes`` counter counts that episode from its start on);
+* ``env_step``: env steps of the run up to the end of the batched rollout that reached it, all worlds
+  counted (the ``env_steps`` counter advances by worlds × ``rollout_length`` per batched rollout);
+* ``configuration``: the packed code, the goal memory's key;
+* ``class``: its evaluation class (:data:`hme.goals.evaluation.CLASS_NAMES`), or ``other``;
+* ``source``: how that rollout was driven: ``warmup`` (random actions), ``individual`` (the agent's own goal,
+  from its goal source), ``frontier``, ``beyond`` or ``consolidation`` (the partner's goals), Go-Explore's
+  ``stepping_stone`` and ``explore`` (:data:`hme.train.fetch_social.PHASE_NAMES`).
+
+Rows of one rollout come in world order. They are kept in memory during an epoch and appended (fsynced)
+when the epoch's training ends, before its checkpoint; on resume the runner drops the rows of epochs after
+the checkpoint (:meth:`hme.train.run_dir.MetricsFile.truncate_after`), so a resumed run's file equals an
+uninterrupted run's. Nothing here draws a random number.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hme.goals.evaluation import CLASS_NAMES, classify_codes
+from hme.goals.partner import OTHER_CLASS
+from hme.train.fetch_social import PHASE_NAMES
+from hme.train.run_dir import MetricsFile, RunDirError, RunPaths
+
+DISCOVERY_COLUMNS: tuple[str, ...] = ("epoch", "episode", "env_step", "configuration", "class", "source")
+WARMUP = "warmup"
+"""The ``source`` of rollouts of the random-action warm-up."""
+SOURCES: tuple[str, ...] = (WARMUP, *PHASE_NAMES.values())
+
+
+def class_labels(codes: np.ndarray, n_blocks: int) -> list[str]:
+    """The class name of each packed configuration code, ``other`` for none."""
+    ids = classify_codes(np.asarray(codes, dtype=np.int64), n_blocks).tolist()
+    return [CLASS_NAMES[i] if i >= 0 else OTHER_CLASS for i in ids]
+
+
+class DiscoveryLog:
+    """The rows of ``discoveries.csv`` of one run: recorded per rollout, written once per epoch.
+
+    Args:
+        path: the file, or None to keep nothing (a trainer built without a run directory).
+        n_blocks: blocks of the configurations (for their classes).
+    """
+
+    def __init__(self, path: Path | None, n_blocks: int) -> None:
+        self.path = None if path is None else Path(path)
+        self.n_blocks = n_blocks
+        self.pending: list[dict[str, Any]] = []
+
+    def record(self, codes: np.ndarray, episodes: np.ndarray, env_step: int, sources: list[str]) -> None:
+        """Keep one row per discovered configuration (aligned ``codes``, ``episodes``, ``sources``)."""
+        classes = class_labels(codes, self.n_blocks)
+        for code, episode, label, source in zip(
+            np.asarray(codes).tolist(), np.asarray(episodes).tolist(), classes, sources, strict=True
+        ):
+            self.pending.append(
+                {
+                    "episode": int(episode),
+                    "env_step": int(env_step),
+                    "configuration": int(code),
+                    "class": label,
+                    "source": source,
+                }
+            )
+
+    def flush(self, epoch: int) -> int:
+        """Append the kept rows under ``epoch`` (the header alone when the file is new and there are none);
+        returns how many were written."""
+        rows, self.pending = [{"epoch": epoch, **row} for row in self.pending], []
+        if self.path is not None:
+            MetricsFile(self.path, DISCOVERY_COLUMNS).extend(rows)
+        return len(rows)
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """One row of ``discoveries.csv`` read back."""
+
+    epoch: int
+    episode: int
+    env_step: int
+    configuration: int
+    label: str
+    source: str
+
+
+def read_discoveries(path: Path) -> list[Discovery]:
+    """``discoveries.csv`` (or a run directory holding one) as :class:`Discovery` rows, in file order."""
+    path = Path(path)
+    if path.is_dir():
+        path = RunPaths(path).discoveries
+    if not path.is_file():
+        raise RunDirError(f"{path} does not exist")
+    table = MetricsFile(path)
+    missing = [column for column in DISCOVERY_COLUMNS if column not in table.columns]
+    if missing:
+        raise RunDirError(f"{path} lacks the column(s) {', '.join(missing)}")
+    return [
+        Discovery(
+            int(row["epoch"]),
+            int(row["episode"]),
+            int(row["env_step"]),
+            int(row["configuration"]),
+            row["class"],
+            row["source"],
+        )
+        for row in table.read_raw()
+    ]
+
+
+__all__ = [
+    "DISCOVERY_COLUMNS",
+    "SOURCES",
+    "WARMUP",
+    "Discovery",
+    "DiscoveryLog",
+    "class_labels",
+    "read_discoveries",
+]
