@@ -58,6 +58,29 @@ def test_presets_resolve_at_every_scale() -> None:
         resolve("maze-four-rooms-p10", "small")
 
 
+def _field(trainer, field: str):
+    section, _, key = field.partition(".")
+    return getattr(getattr(trainer, section), key) if key else getattr(trainer, section)
+
+
+@pytest.mark.parametrize("scale", ["tiny", "small", "paper"])
+def test_learning_departures_are_the_default_of_every_scale(scale: str) -> None:
+    """``individual`` and the presets built on it carry every departure; ``individual-paper-text`` the paper's
+    values; the two differ in nothing else."""
+    from hme.experiments.config import config_differences
+    from hme.experiments.presets_fetch import LEARNING_DEPARTURES
+
+    paper_text = resolve("individual-paper-text", scale)
+    for preset in ("individual", "hme-50", "social", "acl-lp"):
+        config = resolve(preset, scale)
+        for field, (paper_value, value, _) in LEARNING_DEPARTURES.items():
+            assert _field(config.trainer, field) == value, (preset, field)
+            assert _field(paper_text.trainer, field) == paper_value, field
+    changed = config_differences(paper_text, resolve("individual", scale))
+    differences = {line.split(":")[0] for line in changed}
+    assert differences == {"preset", *(f"trainer.{field}" for field in LEARNING_DEPARTURES)}
+
+
 def test_bad_trainer_key_fails_before_running() -> None:
     with pytest.raises(ConfigError, match="rollout_lenght"):
         resolve("individual", "tiny", ["trainer.rollout_lenght=3"])

@@ -1,4 +1,5 @@
-"""Fetch presets: the individual agent (``individual``, ``individual-authors-code``) and HME's conditions.
+"""Fetch presets: the individual agent (``individual``, ``individual-paper-text``,
+``individual-authors-code``) and HME's conditions.
 
 HME (paper §4.2-4.3, Table 2): ``hme-20`` .. ``hme-200`` (active queries with that beta), ``social``
 (beta = 0, oracle goal space), ``hme-50-no-internalization``, ``hme-50-beyond-only``, the family
@@ -11,7 +12,8 @@ small networks, a few minutes on 2 cores (tests, demos, quick comparisons). A sc
 only (blocks, worlds, network width, batch, updates per cycle, epochs, warm-up, replay size); every change
 of the algorithm is a trainer field whose default is the same at every scale. Every difference
 between the paper and the authors' code is one named field of the trainer section, listed in
-:data:`AUTHORS_CODE_DEVIATIONS` (and in docs/gangstr.md).
+:data:`AUTHORS_CODE_DEVIATIONS` (and in docs/gangstr.md); so is every departure from the paper's text that
+learning needs (:data:`LEARNING_DEPARTURES`), on in ``individual`` and every preset built on it.
 """
 
 from __future__ import annotations
@@ -44,13 +46,40 @@ AUTHORS_CODE_DEVIATIONS: dict[str, tuple[Any, Any, str]] = {
     "her.k": (4.0, 1.0, "Table 4 vs replay_k = 1 (docs/authors_code.md §5.4)"),
 }
 
+#: Departures from the paper's text that learning needs: field -> (paper, every Fetch preset's value, why).
+#: They are the defaults of every scale of ``individual`` and of every preset built on it; the
+#: ``-authors-code`` presets keep the authors' code instead, and ``individual-paper-text`` the paper's values.
+LEARNING_DEPARTURES: dict[str, tuple[Any, Any, str]] = {
+    "skip_satisfied_goals": (
+        False,
+        True,
+        "draw goals among the known ones other than the start (43 % of rollouts pursued their own start)",
+    ),
+    "sac.gamma": (0.99, 0.98, "as the authors' code"),
+}
+
+
+def _fields(values: dict[str, Any]) -> dict[str, Any]:
+    """``{"a.b": v}`` as the nested trainer section ``{"a": {"b": v}}``."""
+    trainer: dict[str, Any] = {}
+    for field, value in values.items():
+        section, _, key = field.partition(".")
+        if key:
+            trainer.setdefault(section, {})[key] = value
+        else:
+            trainer[section] = value
+    return trainer
+
+
+# Both scales sample 76.8 transitions per collected env step (4x the paper's 19.2): the ratio at which the
+# 2-block agent learns C1 in 3 of 3 seeds, where 19.2 stays flat (benchmarks/results/fetch_learning/).
 _TINY = {
     "n_blocks": 2,
     "worlds": 4,
     "cycles_per_epoch": 5,
-    "updates_per_cycle": 20,
+    "updates_per_cycle": 120,
     "network": {"hidden": 64},
-    "sac": {"batch_size": 256},
+    "sac": {"batch_size": 1024},
     "replay": {"capacity_transitions": 200_000},
 }
 
@@ -59,9 +88,9 @@ _SMALL = {
     "n_blocks": 3,
     "worlds": 8,
     "cycles_per_epoch": 5,
-    "updates_per_cycle": 40,
+    "updates_per_cycle": 240,
     "network": {"hidden": 128},
-    "sac": {"batch_size": 256},
+    "sac": {"batch_size": 1024},
     "replay": {"capacity_transitions": 500_000},
 }
 
@@ -80,14 +109,7 @@ def _paper_trainer() -> dict[str, Any]:
 
 
 def _authors_trainer() -> dict[str, Any]:
-    trainer: dict[str, Any] = {}
-    for field, (_, value, _) in AUTHORS_CODE_DEVIATIONS.items():
-        section, _, key = field.partition(".")
-        if key:
-            trainer.setdefault(section, {})[key] = value
-        else:
-            trainer[section] = value
-    return trainer
+    return _fields({field: value for field, (_, value, _) in AUTHORS_CODE_DEVIATIONS.items()})
 
 
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
@@ -99,8 +121,8 @@ def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def individual(scale: Scale) -> dict[str, Any]:
-    """The paper's individual GANGSTR agent (Table 4, Algorithm 1)."""
+def individual_paper_text(scale: Scale) -> dict[str, Any]:
+    """The individual GANGSTR agent exactly as the paper's text gives it (Table 4, Algorithm 1)."""
     if scale in _SCALE_SIZES:
         trainer = {**_SCALE_SIZES[scale], "warmup_episodes": WARMUP_EPISODES_BELOW_PAPER}
         return {"epochs": SMALL_SCALE_EPOCHS, "checkpoint_every": 5, "trainer": trainer}
@@ -109,6 +131,13 @@ def individual(scale: Scale) -> dict[str, Any]:
         PAPER_EPISODES / (24 * 10 * 50)
     )  # 21 epochs of 12 000 rollouts: 250 000 episodes' worth
     return {"epochs": epochs, "checkpoint_every": 5, "trainer": trainer}
+
+
+def individual(scale: Scale) -> dict[str, Any]:
+    """The individual GANGSTR agent with the departures learning needs (:data:`LEARNING_DEPARTURES`)."""
+    base = individual_paper_text(scale)
+    departures = _fields({field: value for field, (_, value, _) in LEARNING_DEPARTURES.items()})
+    return {**base, "trainer": _merge(base["trainer"], departures)}
 
 
 def individual_authors_code(scale: Scale) -> dict[str, Any]:
@@ -122,7 +151,16 @@ def individual_authors_code(scale: Scale) -> dict[str, Any]:
 
 
 register_preset(
-    "individual", "fetch", individual, "The paper's individual GANGSTR agent on Fetch Manipulate."
+    "individual",
+    "fetch",
+    individual,
+    "The individual GANGSTR agent on Fetch Manipulate (with the departures learning needs, docs/gangstr.md).",
+)
+register_preset(
+    "individual-paper-text",
+    "fetch",
+    individual_paper_text,
+    "The individual GANGSTR agent with the paper's values where the default departs from them.",
 )
 register_preset(
     "individual-authors-code",
