@@ -289,7 +289,8 @@ def test_ctrl_c_cancels_pending_runs_and_stops_running_ones_resumably(
     freeze_after_checkpoint(pid, running)
     wait_for(lambda: "runs: 1 pending, 1 running, 0 done, 0 failed" in first.stderr, "seed0 running")
     first.process.send_signal(signal.SIGINT)
-    wait_for(lambda: any(line.startswith("interrupted: cancelling") for line in first.stderr), "the cancel")
+    # Ray's driver prints its own notices from another thread, so the message may not start its line
+    wait_for(lambda: any("interrupted: cancelling" in line for line in first.stderr), "the cancel")
     os.kill(pid, signal.SIGCONT)
     assert first.wait() == 130, first.text()
     assert "interrupted: cancelling 1 pending run(s), stopping 1 running" in first.text()
