@@ -118,7 +118,13 @@ def start_head() -> RayHead:
         f"--temp-dir={temp_dir}", "--object-store-memory=200000000", "--disable-usage-stats",
     ]  # fmt: skip
     process = subprocess.Popen(
-        command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        command,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_default_sigint,  # its workers must see Ray's cancel as KeyboardInterrupt
     )
     head = RayHead(process, temp_dir, f"{HEAD_IP}:{port}", env)
     started = threading.Event()
@@ -169,6 +175,9 @@ class Sweep:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            # Ctrl-C must reach the sweep even when this process inherited SIGINT ignored (then Python
+            # would leave it ignored in the child, and the interrupt test would wait forever)
+            preexec_fn=_default_sigint,
         )
         self.stdout: list[str] = []
         self.stderr: list[str] = []
@@ -201,6 +210,13 @@ class Sweep:
             for status, seed, rest in RESULT_LINE.findall(line):
                 found[seed] = (status, rest)
         return found
+
+
+def _default_sigint() -> None:
+    """In a child before exec: SIGINT to its default, so that the Python started there turns it into
+    KeyboardInterrupt even when the test process inherited SIGINT ignored (Python keeps an ignored SIGINT
+    ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def wait_for(condition: Callable[[], object], what: str, timeout: float = 120.0) -> object:
