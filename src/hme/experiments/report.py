@@ -48,6 +48,11 @@ ALPHA = 0.05
 REPORT_DIRNAME = "report"
 
 
+
+def json_number(value: float) -> float | None:
+    """A float for JSON: NaN written as null."""
+    return None if math.isnan(value) else float(value)
+
 @dataclass(frozen=True)
 class RunRecord:
     """One run directory read back: its config (plain JSON data) and its metrics columns."""
@@ -110,16 +115,13 @@ class FinalStats:
     def to_json(self) -> dict[str, Any]:
         """Plain JSON data (NaN written as null)."""
 
-        def number(value: float) -> float | None:
-            return None if math.isnan(value) else float(value)
-
         return {
             "epoch": self.epoch,
             "values": self.values.tolist(),
-            "mean": number(self.mean),
-            "std": number(self.std),
-            "t": number(self.t),
-            "p": number(self.p),
+            "mean": json_number(self.mean),
+            "std": json_number(self.std),
+            "t": json_number(self.t),
+            "p": json_number(self.p),
             "significant": self.significant,
         }
 

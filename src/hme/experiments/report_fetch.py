@@ -41,6 +41,7 @@ from hme.experiments.report import (
     curve,
     final_values,
     format_mean_std,
+    json_number,
     plot_curves,
     register_report_section,
     single_seed_note,
@@ -59,6 +60,17 @@ TABLE2_ROWS: tuple[tuple[str, str, float], ...] = (
     ("global SR", "global_sr", 1.0),
 )
 """(row label, metrics column, scale) of Table 2."""
+
+
+def _save(figure: Any, path: Path) -> Path:
+    """Lay out, write and close ``figure``."""
+    import matplotlib.pyplot as plt
+
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path)
+    plt.close(figure)
+    return path
 
 
 def has_column(groups: Mapping[str, Sequence[RunRecord]], name: str) -> bool:
@@ -157,18 +169,15 @@ class FirstDiscoveryStats:
     def to_json(self) -> dict[str, Any]:
         """Plain JSON data (NaN written as null)."""
 
-        def number(value: float) -> float | None:
-            return None if math.isnan(value) else float(value)
-
         return {
             "values": [int(v) for v in self.values],
             "seeds": list(self.seeds),
             "discovered": len(self.values),
             "runs": self.runs,
-            "mean": number(self.mean),
-            "std": number(self.std),
-            "t": number(self.t),
-            "p": number(self.p),
+            "mean": json_number(self.mean),
+            "std": json_number(self.std),
+            "t": json_number(self.t),
+            "p": json_number(self.p),
             "significant": self.significant,
         }
 
@@ -288,11 +297,7 @@ def plot_first_discoveries(table: Mapping[str, Mapping[str, FirstDiscoveryStats]
     ax.set_title("Time to first discovery (one point per seed)")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize="x-small")
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def discovery_section(
@@ -367,11 +372,7 @@ def plot_panels(
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     figure.suptitle(title)
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def plot_final_bars(
@@ -397,11 +398,7 @@ def plot_final_bars(
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize="x-small")
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    return _save(figure, path)
 
 
 def _class_curves(
