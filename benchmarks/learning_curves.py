@@ -19,10 +19,13 @@ import math
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.ticker import FuncFormatter
+
+from hme.experiments.report_fetch import REACH_WINDOW, first_reach
 
 DEFAULT_COLUMNS = ("sr_nontrivial/C1", "sr_nontrivial/S2", "global_sr")
 THRESHOLDS = (0.5, 0.8)
@@ -40,30 +43,23 @@ def read_run(run_dir: Path) -> list[dict[str, float]]:
         ]
 
 
-def trailing_mean(values: list[float], window: int = 3) -> list[float]:
-    """Mean of the last ``window`` values at each row (fewer at the start)."""
-    return [
-        sum(values[max(0, i - window + 1) : i + 1]) / len(values[max(0, i - window + 1) : i + 1])
-        for i in range(len(values))
-    ]
-
-
 def summarise(label: str, rows: list[dict[str, float]], columns: list[str]) -> list[str]:
     """Markdown rows: last value, 3-row mean, first env step where the 3-row mean reached each threshold."""
     lines = []
     for column in columns:
-        pairs = [(row["env_steps"], row[column]) for row in rows if not math.isnan(row.get(column, math.nan))]
-        if not pairs:
+        steps = np.array([row["env_steps"] for row in rows])
+        values = np.array([row.get(column, math.nan) for row in rows])
+        finite = np.isfinite(values)
+        if not finite.any():
             lines.append(f"| {label} | {column} | no data | | " + " | ".join("" for _ in THRESHOLDS) + " |")
             continue
-        steps, values = zip(*pairs, strict=True)
-        smooth = trailing_mean(list(values))
         first = []
         for threshold in THRESHOLDS:
-            hit = next((int(s) for s, m in zip(steps, smooth, strict=True) if m >= threshold), None)
+            hit = first_reach(steps, values, threshold)
             first.append("not reached" if hit is None else f"{hit:,}")
+        last = values[finite][-REACH_WINDOW:]
         lines.append(
-            f"| {label} | {column} | {values[-1]:.3f} at {int(steps[-1]):,} | {smooth[-1]:.3f} | "
+            f"| {label} | {column} | {last[-1]:.3f} at {int(steps[finite][-1]):,} | {last.mean():.3f} | "
             + " | ".join(first)
             + " |"
         )

@@ -20,6 +20,7 @@ from fetch_settings import SMALL_FETCH, SMALL_HME, comparable_rows
 from hme.agent.goal_memory import GoalMemory
 from hme.experiments.presets import resolve
 from hme.experiments.report import write_report
+from hme.experiments.report_fetch import first_reach
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.train.discoveries import DISCOVERY_COLUMNS, SOURCES, read_discoveries
@@ -265,11 +266,11 @@ def test_report_time_to_first_discovery(tmp_path: Path) -> None:
     assert rows["C1"]["hme-50"]["t"] == pytest.approx(t) and rows["C1"]["hme-50"]["p"] == pytest.approx(p)
     s2_individual, s2_hme = [5000, 9000, 7000], [2000, 2600]
     t, p = _welch_by_hand(s2_hme, s2_individual)
-    assert rows["S2"]["hme-50"]["p"] == pytest.approx(p) and rows["S2"]["hme-50"]["discovered"] == 2
+    assert rows["S2"]["hme-50"]["p"] == pytest.approx(p) and rows["S2"]["hme-50"]["reached"] == 2
     assert rows["S2"]["hme-50"]["runs"] == 3  # the run without discoveries.csv is left out
     # one seed discovered S3, none of individual's: no test, no invented numbers
     assert rows["S3"]["hme-50"]["values"] == [40000] and rows["S3"]["hme-50"]["p"] is None
-    assert rows["S3"]["individual"]["discovered"] == 0 and rows["S3"]["individual"]["mean"] is None
+    assert rows["S3"]["individual"]["reached"] == 0 and rows["S3"]["individual"]["mean"] is None
     assert rows["other"]["individual"]["values"] == [24, 24, 24]
     # the Markdown table
     assert "| class | hme-50 | individual (reference) |" in markdown
@@ -279,3 +280,46 @@ def test_report_time_to_first_discovery(tmp_path: Path) -> None:
     assert "No `discoveries.csv` (left out): hme-50 seed 3." in markdown
     assert "](fig_time_to_discovery.png)" in markdown
     assert (out / "fig_time_to_discovery.png").stat().st_size > 1000
+
+
+# ------------------------------------------------------------------------------- time to competence
+def test_first_reach_uses_the_trailing_mean_of_three_finite_rows() -> None:
+    steps = np.arange(1, 8) * 1000
+    values = np.array([0.9, 0.0, 0.0, 0.6, 0.6, math.nan, 0.3])
+    # trailing means: 0.9 (one row), 0.45, 0.3, 0.2, 0.4, (NaN skipped) 0.4, 0.5
+    assert first_reach(steps, values, 0.9) == 1000  # fewer rows at the start
+    assert first_reach(steps[1:], values[1:], 0.5) == 7000  # the NaN row is not a row
+    assert first_reach(steps[1:], values[1:], 0.51) is None
+    assert first_reach(steps, np.full(7, math.nan), 0.1) is None
+
+
+SR_ROWS = {
+    # preset -> seed -> sr_nontrivial/S2 per evaluation row (rows at 0, 50k, 100k, 150k, 200k env steps)
+    "individual": {0: [0, 0, 0.2, 0.4, 0.5], 1: [0, 0.1, 0.1, 0.1, 0.2], 2: [0, 0.6, 0.6, 0.6, 0.9]},
+    "hme-50": {0: [0, 0.5, 0.7, 0.8, 0.9], 1: [0, 0.8, 0.7, 0.9, 0.9], 2: [0, 0.3, 0.9, 0.9, 1.0]},
+}
+
+
+def test_report_time_to_competence(tmp_path: Path) -> None:
+    for preset, seeds in SR_ROWS.items():
+        for seed, values in seeds.items():
+            paths = RunPaths(tmp_path / preset / f"seed{seed}")
+            paths.root.mkdir(parents=True)
+            config = {"preset": preset, "kind": "fetch", "seed": seed, "trainer": {"n_blocks": 2}}
+            write_json(paths.config, config)
+            metrics = MetricsFile(paths.metrics)
+            for epoch, value in enumerate(values):
+                row = {"epoch": epoch, "episodes": 100 * epoch, "env_steps": 50000 * epoch}
+                metrics.append(row | {"sr_nontrivial/C1": 1.0, "sr_nontrivial/S2": value})
+    report = write_report(tmp_path)
+    rows = json.loads((report.parent / "time_to_competence.json").read_text())["rows"]
+    assert list(rows) == ["C1", "S2"]
+    # trailing 3-row means of S2: individual s0 never >= 0.5 (0.367 last), s1 never, s2 at 150k (0.6)
+    assert rows["S2"]["individual"]["values"] == [150000] and rows["S2"]["individual"]["runs"] == 3
+    assert rows["S2"]["hme-50"]["values"] == [150000, 100000, 150000]  # s0: (0.5+0.7+0.8)/3
+    assert rows["S2"]["hme-50"]["p"] is None  # the reference has one seed that got there: no test
+    assert rows["C1"]["hme-50"]["values"] == [0, 0, 0]
+    markdown = report.read_text()
+    assert "## Fetch: time to competence (sr_nontrivial >= 0.5)" in markdown
+    assert "| S2 | 1.33e+05 ± 2.89e+04 (3/3) | 1.5e+05 (1/3) |" in markdown
+    assert (report.parent / "fig_time_to_competence.png").stat().st_size > 1000

@@ -50,8 +50,10 @@ def test_presets_resolve_at_every_scale() -> None:
         section, _, key = field.partition(".")
         if field in ("worlds", "sac.batch_size"):
             continue  # sizes
-        value = getattr(getattr(small_authors.trainer, section), key) if key else getattr(
-            small_authors.trainer, section
+        value = (
+            getattr(getattr(small_authors.trainer, section), key)
+            if key
+            else getattr(small_authors.trainer, section)
         )
         assert value == authors_value, field
     with pytest.raises(ConfigError, match="no 'small' scale"):

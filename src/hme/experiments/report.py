@@ -48,10 +48,10 @@ ALPHA = 0.05
 REPORT_DIRNAME = "report"
 
 
-
 def json_number(value: float) -> float | None:
     """A float for JSON: NaN written as null."""
     return None if math.isnan(value) else float(value)
+
 
 @dataclass(frozen=True)
 class RunRecord:

@@ -14,6 +14,9 @@
   a table of mean ± std over the seeds that discovered the class, how many did, and a Welch t-test against
   ``individual`` (else the reference preset) when both sides have 2 such seeds; also written as
   ``time_to_discovery.json``.
+* Time to competence: the env step at which each class's ``sr_nontrivial/<class>`` first reaches 0.5 (mean
+  of the last 3 evaluation rows, what "reaches" means in the recorded studies), in the same layout
+  (``fig_time_to_competence.png``, ``time_to_competence.json``).
 
 The trainer adds columns progressively, so every column may be missing: a run without
 ``social_fraction`` (an individual run, or one written before the column existed) counts as 0 social
@@ -23,7 +26,7 @@ episodes and the page says which runs; a figure whose columns no run has is skip
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -134,17 +137,25 @@ def table2_json(table: Mapping[str, Mapping[str, FinalStats]], reference: str | 
     return {"reference": reference, "alpha": ALPHA, "rows": table_json(table)}
 
 
-# ---------------------------------------------------------------------------------- time to first discovery
+# ---------------------------------------------------------------------- env steps until a class event
 DISCOVERY_REFERENCE = "individual"
-"""The preset the first-discovery times are tested against (the report's reference when it has no runs)."""
+"""The preset the first-discovery and competence times are tested against (the report's reference when it
+has no runs)."""
+
+COMPETENCE_THRESHOLD = 0.5
+"""The ``sr_nontrivial/<class>`` a class must reach (trailing mean of :data:`REACH_WINDOW` rows)."""
+
+REACH_WINDOW = 3
+"""Evaluation rows averaged before comparing with a threshold: "reaches X" means their mean is >= X."""
 
 
 @dataclass(frozen=True)
-class FirstDiscoveryStats:
-    """One preset's env steps of first discovery of one class, over its runs that have ``discoveries.csv``.
+class ClassStepStats:
+    """One preset's env steps until an event (first discovery, competence) of one class, over its runs that
+    record the event.
 
-    ``values`` and ``seeds``: the runs that discovered the class (seed order); ``runs``: all runs with the
-    file, so ``runs - len(values)`` runs never discovered it. ``t``, ``p``: Welch against the reference."""
+    ``values`` and ``seeds``: the runs where it happened (seed order); ``runs``: all runs that record it, so
+    ``runs - len(values)`` runs never got there. ``t``, ``p``: Welch against the reference."""
 
     group: str
     label: str
@@ -172,7 +183,7 @@ class FirstDiscoveryStats:
         return {
             "values": [int(v) for v in self.values],
             "seeds": list(self.seeds),
-            "discovered": len(self.values),
+            "reached": len(self.values),
             "runs": self.runs,
             "mean": json_number(self.mean),
             "std": json_number(self.std),
@@ -180,6 +191,10 @@ class FirstDiscoveryStats:
             "p": json_number(self.p),
             "significant": self.significant,
         }
+
+
+StepsOfRun = Mapping[str, int]
+"""``{class: env step}`` of one run (classes where the event never happened are absent)."""
 
 
 def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
@@ -195,6 +210,34 @@ def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
     return first
 
 
+def first_reach(
+    steps: np.ndarray, values: np.ndarray, threshold: float, window: int = REACH_WINDOW
+) -> int | None:
+    """The first of ``steps`` where the mean of the last ``window`` finite ``values`` (fewer at the start)
+    is >= ``threshold``; None when it never is."""
+    finite = np.isfinite(values)
+    steps, values = steps[finite], values[finite]
+    if not len(values):
+        return None
+    sums = np.cumsum(values)
+    counts = np.minimum(np.arange(1, len(values) + 1), window)
+    trailing = (sums - np.concatenate([np.zeros(window), sums])[: len(values)]) / counts
+    hits = np.flatnonzero(trailing >= threshold)
+    return int(steps[hits[0]]) if len(hits) else None
+
+
+def competence_steps(record: RunRecord, threshold: float = COMPETENCE_THRESHOLD) -> dict[str, int] | None:
+    """The env step at which each class's ``sr_nontrivial/<class>`` first reaches ``threshold`` (see
+    :func:`first_reach`), or None when the run logs no ``sr_nontrivial`` column."""
+    prefix = "sr_nontrivial/"
+    labels = [name[len(prefix) :] for name in record.columns if name.startswith(prefix)]
+    if not labels or "env_steps" not in record.columns:
+        return None
+    steps = record.column("env_steps")
+    reached = {label: first_reach(steps, record.column(prefix + label), threshold) for label in labels}
+    return {label: step for label, step in reached.items() if step is not None}
+
+
 def discovery_classes(groups: Mapping[str, Sequence[RunRecord]], found: Sequence[str]) -> list[str]:
     """The classes of the table: those of the runs' block counts and those ``found`` in the files, in
     :data:`CLASS_NAMES` order, ``other`` last."""
@@ -207,16 +250,19 @@ def discovery_classes(groups: Mapping[str, Sequence[RunRecord]], found: Sequence
     return [name for name in (*CLASS_NAMES, OTHER_CLASS) if name in labels]
 
 
-def discovery_table(
-    groups: Mapping[str, Sequence[RunRecord]], reference: str | None
-) -> tuple[dict[str, dict[str, FirstDiscoveryStats]], str | None, list[str]]:
-    """``({class: {preset: FirstDiscoveryStats}}, reference, runs without the file)``: presets with at least
-    one ``discoveries.csv``; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``."""
-    steps: dict[str, list[tuple[int, dict[str, int]]]] = {}
+def class_step_table(
+    groups: Mapping[str, Sequence[RunRecord]],
+    reference: str | None,
+    steps_of_run: Callable[[RunRecord], StepsOfRun | None],
+) -> tuple[dict[str, dict[str, ClassStepStats]], str | None, list[str]]:
+    """``({class: {preset: ClassStepStats}}, reference, runs that do not record the event)`` from
+    ``steps_of_run`` of every run (None: the run does not record it); presets with at least one run that
+    records it; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``."""
+    steps: dict[str, list[tuple[int, StepsOfRun]]] = {}
     missing: list[str] = []
     for name, records in groups.items():
         for record in records:
-            first = first_discovery_steps(record)
+            first = steps_of_run(record)
             if first is None:
                 missing.append(f"{name} seed {record.seed}")
             else:
@@ -225,13 +271,13 @@ def discovery_table(
     if reference not in steps:
         reference = None
     found = [label for runs in steps.values() for _, first in runs for label in first]
-    table: dict[str, dict[str, FirstDiscoveryStats]] = {}
+    table: dict[str, dict[str, ClassStepStats]] = {}
     for label in discovery_classes(groups, found):
         row = {}
         for name, runs in steps.items():
             hits = [(seed, first[label]) for seed, first in runs if label in first]
             values = np.array([step for _, step in hits], dtype=np.int64)
-            row[name] = FirstDiscoveryStats(name, label, values, tuple(seed for seed, _ in hits), len(runs))
+            row[name] = ClassStepStats(name, label, values, tuple(seed for seed, _ in hits), len(runs))
         if reference is not None:
             base = row[reference].values
             for name, stats in row.items():
@@ -242,12 +288,29 @@ def discovery_table(
     return table, reference, missing
 
 
+def discovery_table(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None
+) -> tuple[dict[str, dict[str, ClassStepStats]], str | None, list[str]]:
+    """:func:`class_step_table` of the first discoveries (runs without ``discoveries.csv`` left out)."""
+    return class_step_table(groups, reference, first_discovery_steps)
+
+
+def competence_table(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None
+) -> tuple[dict[str, dict[str, ClassStepStats]], str | None, list[str]]:
+    """:func:`class_step_table` of reaching :data:`COMPETENCE_THRESHOLD` in ``sr_nontrivial/<class>``."""
+    return class_step_table(groups, reference, competence_steps)
+
+
 def _steps(value: float) -> str:
     return f"{value:.3g}"
 
 
-def discovery_markdown(table: Mapping[str, Mapping[str, FirstDiscoveryStats]], reference: str | None) -> str:
-    """One row per class, one column per preset: ``mean ± std (k/n)`` env steps of first discovery."""
+def class_steps_markdown(
+    table: Mapping[str, Mapping[str, ClassStepStats]], reference: str | None, never: str = "not discovered"
+) -> str:
+    """One row per class, one column per preset: ``mean ± std (k/n)`` env steps; ``never`` when no run got
+    there."""
     names = list(next(iter(table.values()))) if table else []
     header = ["class", *[name + (" (reference)" if name == reference else "") for name in names]]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -257,7 +320,7 @@ def discovery_markdown(table: Mapping[str, Mapping[str, FirstDiscoveryStats]], r
             stats = row[name]
             found = f"{len(stats.values)}/{stats.runs}"
             if not len(stats.values):
-                cells.append(f"not discovered ({found})")
+                cells.append(f"{never} ({found})")
                 continue
             cell = _steps(stats.mean) + (f" ± {_steps(stats.std)}" if len(stats.values) > 1 else "")
             cell += f" ({found}"
@@ -268,8 +331,10 @@ def discovery_markdown(table: Mapping[str, Mapping[str, FirstDiscoveryStats]], r
     return "\n".join(lines) + "\n"
 
 
-def plot_first_discoveries(table: Mapping[str, Mapping[str, FirstDiscoveryStats]], path: Path) -> Path:
-    """Env steps of first discovery per class (x), one point per seed, one colour and offset per preset."""
+def plot_class_steps(
+    table: Mapping[str, Mapping[str, ClassStepStats]], path: Path, *, ylabel: str, title: str
+) -> Path:
+    """Env steps per class (x), one point per seed, one colour and offset per preset."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -293,45 +358,98 @@ def plot_first_discoveries(table: Mapping[str, Mapping[str, FirstDiscoveryStats]
     if labels:
         ax.set_yscale("log")
     ax.set_xlabel("class")
-    ax.set_ylabel("env steps at first discovery")
-    ax.set_title("Time to first discovery (one point per seed)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize="x-small")
     return _save(figure, path)
 
 
-def discovery_section(
-    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+@dataclass(frozen=True)
+class ClassStepReport:
+    """What one env-steps-until section is called and how its files and table read."""
+
+    title: str
+    stem: str
+    never: str
+    ylabel: str
+    figure_title: str
+    event: str
+    absent: str
+
+
+DISCOVERY_REPORT = ClassStepReport(
+    title="Fetch: time to first discovery",
+    stem="time_to_discovery",
+    never="not discovered",
+    ylabel="env steps at first discovery",
+    figure_title="Time to first discovery (one point per seed)",
+    event="to the end of the rollout that first reached a configuration of the class stably, from each "
+    "run's `discoveries.csv`",
+    absent="No `discoveries.csv`",
+)
+COMPETENCE_REPORT = ClassStepReport(
+    title=f"Fetch: time to competence (sr_nontrivial >= {COMPETENCE_THRESHOLD})",
+    stem="time_to_competence",
+    never="not reached",
+    ylabel=f"env steps until sr_nontrivial >= {COMPETENCE_THRESHOLD}",
+    figure_title=f"Time to sr_nontrivial >= {COMPETENCE_THRESHOLD} (one point per seed)",
+    event=f"at the first evaluation row where the mean of the last {REACH_WINDOW} rows of "
+    f"`sr_nontrivial/<class>` is >= {COMPETENCE_THRESHOLD}",
+    absent="No `sr_nontrivial` columns",
+)
+
+
+def class_step_section(
+    table: Mapping[str, Mapping[str, ClassStepStats]],
+    reference: str | None,
+    missing: Sequence[str],
+    out: Path,
+    spec: ClassStepReport,
 ) -> ReportSection:
-    """The time-to-first-discovery figure and table (``time_to_discovery.json`` too)."""
-    title = "Fetch: time to first discovery"
-    table, reference, missing = discovery_table(groups, reference)
+    """The figure, the table and ``<stem>.json`` of one env-steps-until table."""
     if not table or not any(row for row in table.values()):
-        return ReportSection(title, "Not drawn: no run has a `discoveries.csv`.\n")
+        return ReportSection(
+            spec.title, f"Not drawn: {spec.absent[0].lower() + spec.absent[1:]} in any run.\n"
+        )
     write_json(
-        out / "time_to_discovery.json",
+        out / f"{spec.stem}.json",
         {
             "reference": reference,
             "alpha": ALPHA,
             "rows": {label: {name: s.to_json() for name, s in row.items()} for label, row in table.items()},
         },
     )
-    text = discovery_markdown(table, reference) + (
-        "\nEnv steps (all worlds, to the end of the rollout that first reached a configuration of the class "
-        "stably) from each run's `discoveries.csv`: mean ± std (sample std) over the seeds that discovered "
-        "the class, (k/n): k of the n seeds with the file discovered it (the others never did, within their "
-        "budget)"
+    text = class_steps_markdown(table, reference, spec.never) + (
+        f"\nEnv steps (all worlds) {spec.event}: mean ± std (sample std) over the seeds that got there, "
+        f"(k/n): k of the n seeds that record it got there (the others did not, within their budget)"
     )
     if reference is not None:
         text += (
             f"; p: Welch t-test against `{reference}` (scipy, unequal variances), when both have at least 2 "
-            f"seeds that discovered the class, * when p < {ALPHA}"
+            f"seeds that got there, * when p < {ALPHA}"
         )
     text += ".\n"
     if missing:
-        text += "\nNo `discoveries.csv` (left out): " + ", ".join(missing) + ".\n"
-    figure = plot_first_discoveries(table, out / "fig_time_to_discovery.png")
-    return ReportSection(title, text, [figure])
+        text += f"\n{spec.absent} (left out): " + ", ".join(missing) + ".\n"
+    figure = plot_class_steps(
+        table, out / f"fig_{spec.stem}.png", ylabel=spec.ylabel, title=spec.figure_title
+    )
+    return ReportSection(spec.title, text, [figure])
+
+
+def discovery_section(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+) -> ReportSection:
+    """The time-to-first-discovery figure and table (``time_to_discovery.json`` too)."""
+    return class_step_section(*discovery_table(groups, reference), out, DISCOVERY_REPORT)
+
+
+def competence_section(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+) -> ReportSection:
+    """The time-to-competence figure and table (``time_to_competence.json`` too)."""
+    return class_step_section(*competence_table(groups, reference), out, COMPETENCE_REPORT)
 
 
 # ---------------------------------------------------------------------------------------------- figures
@@ -490,6 +608,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         )
     sections.append(ReportSection("Fetch: Figures 3 and 5 (discoveries)", text, figures_35))
     sections.append(discovery_section(groups, reference, out))
+    sections.append(competence_section(groups, reference, out))
 
     per_preset = []
     for group, records in groups.items():
@@ -515,16 +634,25 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
 register_report_section("fetch", fetch_sections)
 
 __all__ = [
+    "COMPETENCE_THRESHOLD",
     "DISCOVERY_REFERENCE",
     "HARD_CLASSES",
+    "REACH_WINDOW",
     "TABLE2_ROWS",
-    "FirstDiscoveryStats",
+    "ClassStepStats",
+    "class_step_section",
+    "class_step_table",
+    "class_steps_markdown",
+    "competence_section",
+    "competence_steps",
+    "competence_table",
     "discovery_section",
     "discovery_table",
     "fetch_sections",
     "first_discovery_steps",
+    "first_reach",
+    "plot_class_steps",
     "plot_final_bars",
-    "plot_first_discoveries",
     "plot_panels",
     "table2",
     "table2_json",

@@ -174,7 +174,6 @@ class HumanFetchPartner(WrappedPartnerState):
         return node
 
 
-
 def human_fetch_partner(trainer: Any, config: Any, context: Any) -> HumanFetchPartner:
     """Wrap ``trainer.social.partner`` for a run whose ``partner.kind`` is ``human``."""
     from hme.human.service import HumanService

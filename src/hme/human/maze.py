@@ -176,7 +176,6 @@ class HumanMazePartner(WrappedPartnerState):
         return list(answer)
 
 
-
 def human_maze_partner(trainer: Any, config: Any, context: Any) -> HumanMazePartner:
     """Wrap ``trainer.partner`` for a run whose ``partner.kind`` is ``human``."""
     from hme.human.service import HumanService
