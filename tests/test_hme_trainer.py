@@ -213,3 +213,50 @@ def test_acl_lp_trains_the_competence_net_and_never_asks(tmp_path: Path) -> None
     last = _last(run(_config("acl-lp", 2), tmp_path / "run", progress=False).paths.root)
     assert last["aux/competence"] > 0 and last["lp/goals"] >= 1
     assert last["query_proba"] == 0.0 and last["social_fraction"] == 0.0
+
+
+@pytest.mark.parametrize("skip", [True, False])
+def test_an_episode_that_starts_at_its_frontier_goal_goes_beyond_at_once(skip: bool) -> None:
+    """With the minimal goal space at 2 blocks the only stepping stone is the blocks apart, where most resets
+    start: with ``skip_satisfied_goals`` the first rollout pursues the partner's beyond goal (a stack), not a
+    frontier goal it already satisfies; without it (the paper's text), the frontier goal itself."""
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.learning_progress import ActiveQueryConfig, QueryProbability
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.envs.vector import FetchManipulateVectorEnv
+    from hme.goals.spaces import load_goal_space
+    from hme.semantics.configuration import Configuration, pack_configurations
+    from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile
+    from hme.train.fetch_social import BEYOND, FRONTIER, SocialConfig, SocialEpisodes
+
+    apart = Configuration.coplanar(2).to_array()[None]
+    apart_key = int(pack_configurations(apart)[0])
+    memory = GoalMemory(apart.shape[1], np.int8)
+    memory.add_reached([apart_key], apart)
+    social = SocialEpisodes(2, SocialConfig(), QueryProbability(ActiveQueryConfig(beta=0.0)), memory, seed=0)
+    social.observe(apart)
+    social.allowed = True
+    env = FetchManipulateVectorEnv(6, n_blocks=2, num_threads=1)
+    still = lambda obs, achieved, goal: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
+    runner = EpisodeRunner(
+        env, 5, 3, PlannerSettings("direct", 0.0, 5, 10), "always", skip_satisfied_goals=skip
+    )
+    batches: list = []
+    runner.collect(
+        1, still, memory, SemanticGraph(), np.random.default_rng(0), batches.append, Profile(), social
+    )
+    env.close()
+    starts, goals, _ = batches[0].codes()
+    at_frontier = starts == apart_key
+    assert at_frontier.sum() >= 4  # most resets start apart
+    if skip:
+        np.testing.assert_array_equal(batches[0].phase[at_frontier], BEYOND)
+        space = load_goal_space("minimal", 2)
+        stacks = [space.node(int(i)).to_array() for i in space.successor_indices(space.index(apart[0]))]
+        assert set(goals[at_frontier].tolist()) <= set(pack_configurations(np.stack(stacks)).tolist())
+        assert social.counts["beyond_attempts"] == at_frontier.sum()
+    else:
+        np.testing.assert_array_equal(batches[0].phase, FRONTIER)
+        np.testing.assert_array_equal(goals, apart_key)
+        assert social.counts["beyond_attempts"] == 0
+    np.testing.assert_array_equal(batches[0].phase[~at_frontier], FRONTIER)

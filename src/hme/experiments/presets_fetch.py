@@ -53,7 +53,8 @@ LEARNING_DEPARTURES: dict[str, tuple[Any, Any, str]] = {
     "skip_satisfied_goals": (
         False,
         True,
-        "draw goals among the known ones other than the start (43 % of rollouts pursued their own start)",
+        "draw goals among the known ones other than the start (43 % of rollouts pursued their own start); "
+        "a social episode that starts at its frontier goal pursues the beyond goal at once",
     ),
     "sac.gamma": (0.99, 0.98, "as the authors' code"),
 }

@@ -230,7 +230,8 @@ class EpisodeRunner:
         reset_between_episodes: 'always' (paper: reset before every new long-term goal) or 'if_fallen'
             (authors' code: reset only when a block fell off the table).
         skip_satisfied_goals: draw an episode's goal among the known goals other than its start
-            configuration (a goal already satisfied teaches nothing).
+            configuration (a goal already satisfied teaches nothing); a social episode that starts at
+            its frontier goal pursues the partner's beyond goal from its first rollout.
     """
 
     def __init__(
@@ -350,6 +351,7 @@ class EpisodeRunner:
                     goal_keys = [
                         int(pack_configurations(self.impossible_goal[None], check=False)[0])
                     ] * rows.size
+                at_frontier: dict[int, Hashable] = {}
                 if social is not None and phase is not None:
                     goal_keys = list(goal_keys)
                     start_states = (obs["observation"][rows], obs["achieved_goal"][rows])
@@ -357,9 +359,14 @@ class EpisodeRunner:
                         phase[rows[i]] = kind
                         if key is not None:
                             goal_keys[i] = key
+                        if kind == FRONTIER and key == start_keys[i] and self.skip_satisfied_goals:
+                            beyond = social.beyond(obs["achieved_goal"][rows[i]])
+                            if beyond is not None:
+                                at_frontier[i] = beyond
+                                phase[rows[i]] = social.beyond_phase(beyond)
                 paths = plan_paths(start_keys, goal_keys, graph, self.settings, rng)
-                for world, path in zip(rows.tolist(), paths, strict=True):
-                    pending[world] = path
+                for i, (world, path) in enumerate(zip(rows.tolist(), paths, strict=True)):
+                    pending[world] = [at_frontier[i]] if i in at_frontier else path
         return obs
 
     @staticmethod

@@ -105,8 +105,9 @@ class FetchTrainerConfig(BaseModel):
     )
     skip_satisfied_goals: bool = Field(
         False,
-        description="Draw each episode's goal among the known goals other than its start configuration "
-        "(departure from the paper, docs/gangstr.md); False: uniform over all known goals (paper).",
+        description="Draw each episode's goal among the known goals other than its start configuration, and "
+        "send a social episode that starts at its frontier goal straight to the beyond goal (departure from "
+        "the paper, docs/gangstr.md); False: uniform over all known goals, every frontier pursued (paper).",
     )
     warmup_episodes: int = Field(
         10_000,
