@@ -46,8 +46,8 @@ def read_run(run_dir: Path) -> list[dict[str, float]]:
 def summarise(label: str, rows: list[dict[str, float]], columns: list[str]) -> list[str]:
     """Markdown rows: last value, 3-row mean, first env step where the 3-row mean reached each threshold."""
     lines = []
+    steps = np.array([row["env_steps"] for row in rows])
     for column in columns:
-        steps = np.array([row["env_steps"] for row in rows])
         values = np.array([row.get(column, math.nan) for row in rows])
         finite = np.isfinite(values)
         if not finite.any():

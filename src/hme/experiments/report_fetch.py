@@ -219,9 +219,8 @@ def first_reach(
     steps, values = steps[finite], values[finite]
     if not len(values):
         return None
-    sums = np.cumsum(values)
-    counts = np.minimum(np.arange(1, len(values) + 1), window)
-    trailing = (sums - np.concatenate([np.zeros(window), sums])[: len(values)]) / counts
+    sums = np.convolve(values, np.ones(window))[: len(values)]  # each row's sum of its last `window` rows
+    trailing = sums / np.minimum(np.arange(1, len(values) + 1), window)
     hits = np.flatnonzero(trailing >= threshold)
     return int(steps[hits[0]]) if len(hits) else None
 

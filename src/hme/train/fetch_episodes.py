@@ -360,10 +360,9 @@ class EpisodeRunner:
                         if key is not None:
                             goal_keys[i] = key
                         if kind == FRONTIER and key == start_keys[i] and self.skip_satisfied_goals:
-                            beyond = social.beyond(obs["achieved_goal"][rows[i]])
+                            beyond = social.go_beyond(obs["achieved_goal"][rows[i]])
                             if beyond is not None:
-                                at_frontier[i] = beyond
-                                phase[rows[i]] = social.beyond_phase(beyond)
+                                at_frontier[i], phase[rows[i]] = beyond
                 paths = plan_paths(start_keys, goal_keys, graph, self.settings, rng)
                 for i, (world, path) in enumerate(zip(rows.tolist(), paths, strict=True)):
                     pending[world] = [at_frontier[i]] if i in at_frontier else path
@@ -381,10 +380,10 @@ class EpisodeRunner:
         that reached their stepping stone explore for one rollout (goal: the configuration reached)."""
         done = batch.success & ~in_episode
         for world in np.flatnonzero(done & (phase == FRONTIER)).tolist():
-            key = social.beyond(batch.achieved[world, -1])
-            if key is not None:
+            beyond = social.go_beyond(batch.achieved[world, -1])
+            if beyond is not None:
+                key, phase[world] = beyond
                 pending[world] = [key]
-                phase[world] = social.beyond_phase(key)
                 in_episode[world] = True
         stones = np.flatnonzero(done & (phase == STEPPING_STONE))
         if stones.size:

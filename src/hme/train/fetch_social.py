@@ -281,6 +281,12 @@ class SocialEpisodes:
         self.counts["beyond_attempts"] += 1
         return self._tell(self.partner.propose_beyond(configuration))
 
+    def go_beyond(self, configuration: np.ndarray) -> tuple[Hashable, int] | None:
+        """The beyond goal key from the (D,) configuration the agent is at and the phase of the rollout that
+        pursues it (:meth:`beyond_phase`), or None when the partner has no beyond goal there."""
+        key = self.beyond(configuration)
+        return None if key is None else (key, self.beyond_phase(key))
+
     def beyond_phase(self, key: Hashable) -> int:
         """BEYOND, or CONSOLIDATION when the agent has already reached the proposed goal ``key`` stably: the
         partner, which observes the same stable configurations as the goal memory, proposes a reached
