@@ -122,6 +122,22 @@ def test_dense_network_equals_per_edge_loop(kind: str, n_blocks: int) -> None:
             torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-5)
 
 
+def test_two_block_aggregation_is_the_max_bit_for_bit() -> None:
+    """With one incoming edge per node the max is skipped; values and gradients must not change a bit."""
+    from hme.rl.networks import GraphIndex
+
+    graph = GraphIndex(2)
+    generator = torch.Generator().manual_seed(0)
+    messages = torch.randn(7, graph.n_edges, 5, generator=generator, requires_grad=True)
+    weights = torch.randn(7, 2, 5, generator=generator)
+    fast = graph.aggregate_max(messages)
+    reduced = messages.reshape(7, 2, 1, 5).amax(dim=2)
+    assert torch.equal(fast, reduced)
+    (fast_grad,) = torch.autograd.grad((fast * weights).sum(), messages)
+    (reduced_grad,) = torch.autograd.grad((reduced * weights).sum(), messages)
+    assert torch.equal(fast_grad, reduced_grad)
+
+
 @pytest.mark.parametrize("kind", list(NetworkKind))
 def test_initialisation_is_seeded(kind: str) -> None:
     a, b, c = _build(kind, 3, seed=5), _build(kind, 3, seed=5), _build(kind, 3, seed=6)

@@ -149,8 +149,15 @@ class GraphIndex(nn.Module):
         )
 
     def aggregate_max(self, messages: torch.Tensor) -> torch.Tensor:
-        """(B, E, M) messages -> (B, N, M): max over each node's incoming edges."""
+        """(B, E, M) messages -> (B, N, M): max over each node's incoming edges.
+
+        With 2 blocks each node has one incoming edge, whose message is its max: the reshape alone gives
+        the same values and gradients, bit for bit, without the reduction and its backward mask (a few
+        per cent of an update at the tiny scale).
+        """
         b, _, m = messages.shape
+        if self.n_blocks == 2:
+            return messages.reshape(b, 2, m)
         return messages.reshape(b, self.n_blocks, self.n_blocks - 1, m).amax(dim=2)
 
 
