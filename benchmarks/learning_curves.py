@@ -85,15 +85,18 @@ def main() -> None:
     fig, axes = plt.subplots(1, len(args.columns), figsize=(4.2 * len(args.columns), 3.4), squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, column in zip(axes[0], args.columns, strict=True):
+        rates = True  # a column whose every value lies in [0, 1] is drawn on the 0..1 scale of the others
         for index, (label, rows) in enumerate(zip(labels, runs, strict=True)):
             pairs = [(r["env_steps"], r[column]) for r in rows if not math.isnan(r.get(column, math.nan))]
             if pairs:
                 steps, values = zip(*pairs, strict=True)
+                rates = rates and min(values) >= 0.0 and max(values) <= 1.0
                 ax.plot(steps, values, label=label, lw=1.2, color=colours[index % len(colours)])
         ax.set_title(column)
         ax.set_xlabel("env steps")
         ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
-        ax.set_ylim(-0.03, 1.03)
+        if rates:
+            ax.set_ylim(-0.03, 1.03)
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
