@@ -152,8 +152,7 @@ class GraphIndex(nn.Module):
         """(B, E, M) messages -> (B, N, M): max over each node's incoming edges.
 
         With 2 blocks each node has one incoming edge, whose message is its max: the reshape alone gives
-        the same values and gradients, bit for bit, without the reduction and its backward mask (a few
-        per cent of an update at the tiny scale).
+        the same values and gradients, bit for bit, without the reduction and its backward mask.
         """
         b, _, m = messages.shape
         if self.n_blocks == 2:
