@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from hme.rl.config import NetworkConfig, NetworkKind
-from hme.rl.networks import build_actor_critic
+from hme.rl.networks import GraphIndex, build_actor_critic
 from hme.semantics.layout import configuration_dim, layout
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -124,8 +124,6 @@ def test_dense_network_equals_per_edge_loop(kind: str, n_blocks: int) -> None:
 
 def test_two_block_aggregation_is_the_max_bit_for_bit() -> None:
     """With one incoming edge per node the max is skipped; values and gradients must not change a bit."""
-    from hme.rl.networks import GraphIndex
-
     graph = GraphIndex(2)
     generator = torch.Generator().manual_seed(0)
     messages = torch.randn(7, graph.n_edges, 5, generator=generator, requires_grad=True)
