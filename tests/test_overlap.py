@@ -131,11 +131,16 @@ def test_overlapped_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
     assert _comparable(read_metrics(split_dir / "metrics.csv")) == _comparable(rows_whole)
 
 
-@pytest.mark.parametrize("loop", ["sequential", "overlapped"])
-def test_fetch_run_killed_with_sigkill_resumes_exactly(loop: str, tmp_path: Path) -> None:
-    """A Fetch run of either loop killed mid-run (SIGKILL) and resumed gives an uninterrupted run's rows."""
+@pytest.mark.parametrize(
+    ("loop", "learners"),
+    [("sequential", 1), ("overlapped", 1), ("sequential", 2)],
+    ids=["sequential", "overlapped", "two-learners"],
+)
+def test_fetch_run_killed_with_sigkill_resumes_exactly(loop: str, learners: int, tmp_path: Path) -> None:
+    """A Fetch run of either loop, or with two learner processes, killed mid-run (SIGKILL) and resumed
+    gives an uninterrupted run's rows."""
     epochs = 6
-    overrides = [*SMALL_FETCH, f"trainer.loop={loop}", "checkpoint_every=1"]
+    overrides = [*SMALL_FETCH, f"trainer.loop={loop}", f"trainer.learners={learners}", "checkpoint_every=1"]
     killed = tmp_path / "killed"
     command = [sys.executable, "-c", "from hme.cli import main; main()", "train", "--preset", "individual"]
     command += [

@@ -82,11 +82,22 @@ class AuxiliaryLoss:
 
 
 def tanh_gaussian_sample(
-    mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+    mean: torch.Tensor,
+    log_std: torch.Tensor,
+    generator: torch.Generator | None,
+    shard: Shard | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Reparameterised ``a = tanh(mean + std * eps)`` and its log-probability (B,)."""
+    """Reparameterised ``a = tanh(mean + std * eps)`` and its log-probability (B,).
+
+    With a ``shard``, ``mean`` holds its rows of the full batch: the noise of the whole batch is drawn and
+    the shard's rows kept, so every learner's generator advances alike and the draws are the full batch's.
+    """
     std = log_std.exp()
-    noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    if shard is None:
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+    else:
+        full = (shard.batch_size, *mean.shape[1:])
+        noise = torch.randn(full, generator=generator, device=mean.device, dtype=mean.dtype)[shard.rows]
     pre_tanh = mean + std * noise
     action = torch.tanh(pre_tanh)
     log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
@@ -101,6 +112,20 @@ def tanh_gaussian_action(
     log-probability's operations cost as much as the action's at the batch sizes of collection."""
     noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
     return torch.tanh(mean + log_std.exp() * noise)
+
+
+class Shard(NamedTuple):
+    """One learner's part of a data-parallel update (:mod:`hme.rl.data_parallel`).
+
+    The learner holds ``rows`` of a batch of ``batch_size`` transitions. Its losses (means over its rows)
+    are scaled by ``weight`` = rows / batch_size before the backward pass, so that ``reduce`` (the sum over
+    learners of every learner's flat gradients, the same bits on each) gives the gradient of the full
+    batch's mean loss. ``reduce(grads, extra)`` sums the flat tensor ``extra`` (weighted metrics) along."""
+
+    rows: slice
+    batch_size: int
+    weight: float
+    reduce: Callable[[list[torch.Tensor], torch.Tensor | None], torch.Tensor | None]
 
 
 class SACAgent:
@@ -240,12 +265,16 @@ class SACAgent:
     # ------------------------------------------------------------------------------------- update
     def update(self, batch: TransitionBatch) -> dict[str, float]:
         """One SAC update on ``batch``; returns losses and statistics as floats."""
-        b = self.to_tensors(batch)
+        return self.update_tensors(self.to_tensors(batch))
+
+    def update_tensors(self, b: TensorBatch, shard: Shard | None = None) -> dict[str, float]:
+        """One SAC update on a batch already on the device; with ``shard``, this learner's part of a
+        data-parallel update (every learner then applies the same summed gradients)."""
         alpha = self.log_alpha.detach().exp() if (self.config.auto_alpha or self.config.alpha > 0) else 0.0
 
         with torch.no_grad():
             next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
-            next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, self.generator)
+            next_action, next_log_prob = self._sample(next_mean, next_log_std, shard)
             q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
             next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
             target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
@@ -253,49 +282,78 @@ class SACAgent:
         q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
         critic_loss = (q1 - target).pow(2).mean() + (q2 - target).pow(2).mean()
         self.critic_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
+        self._backward(critic_loss, shard)
+        if shard is not None:
+            shard.reduce(self._grads(self._critic_params), None)
         self.critic_optimizer.step()
 
         for p in self._critic_params:
             p.requires_grad_(False)
         mean, log_std = self.actor(b.obs, b.achieved, b.goal)
-        new_action, log_prob = tanh_gaussian_sample(mean, log_std, self.generator)
+        new_action, log_prob = self._sample(mean, log_std, shard)
         q1_pi, q2_pi = self.critic(b.obs, b.achieved, b.goal, new_action)
         actor_loss = (alpha * log_prob - torch.min(q1_pi, q2_pi)).mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_optimizer.step()
+        self._backward(actor_loss, shard)
         for p in self._critic_params:
             p.requires_grad_(True)
-
-        metrics = {
-            "loss/critic": float(critic_loss.detach()),
-            "loss/actor": float(actor_loss.detach()),
-            "q/mean": float(q1.detach().mean()),
-            "target/mean": float(target.mean()),
-            "entropy": float(-log_prob.detach().mean()),
+        # the alpha and auxiliary losses do not depend on the actor's weights, so their gradients are taken
+        # before any of the three steps, and a data-parallel update sums them all in one exchange
+        stats: dict[str, torch.Tensor] = {
+            "loss/critic": critic_loss.detach(),
+            "loss/actor": actor_loss.detach(),
+            "q/mean": q1.detach().mean(),
+            "target/mean": target.mean(),
+            "entropy": -log_prob.detach().mean(),
         }
+        optimizers: list[torch.optim.Optimizer] = [self.actor_optimizer]
         if self.alpha_optimizer is not None:
             alpha_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
             self.alpha_optimizer.zero_grad(set_to_none=True)
-            alpha_loss.backward()
-            self.alpha_optimizer.step()
-            metrics["loss/alpha"] = float(alpha_loss.detach())
-        metrics["alpha"] = self.alpha
-
+            self._backward(alpha_loss, shard)
+            optimizers.append(self.alpha_optimizer)
+            stats["loss/alpha"] = alpha_loss.detach()
         for aux, optimizer in zip(self.auxiliaries, self.aux_optimizers, strict=True):
             loss = aux.loss(aux.module, b, next_policy) if aux.needs_next_policy else aux.loss(aux.module, b)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            self._backward(loss, shard)
+            optimizers.append(optimizer)
+            stats[f"aux/{aux.name}"] = loss.detach()
+        if shard is not None:
+            params = [p for opt in optimizers for group in opt.param_groups for p in group["params"]]
+            summed = shard.reduce(self._grads(params), torch.stack(list(stats.values())) * shard.weight)
+            stats = dict(zip(stats, summed.unbind(), strict=True))  # type: ignore[union-attr]
+        self.actor_optimizer.step()
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.step()
+        for aux, optimizer in zip(self.auxiliaries, self.aux_optimizers, strict=True):
             optimizer.step()
             if aux.after_step is not None:
                 aux.after_step(aux.module)
-            metrics[f"aux/{aux.name}"] = float(loss.detach())
 
+        metrics = {key: float(value) for key, value in stats.items()}
+        metrics["alpha"] = self.alpha
         self.updates += 1
         if self.updates % self.config.target_update_interval == 0:
             self.update_target()
         return metrics
+
+    def _sample(
+        self, mean: torch.Tensor, log_std: torch.Tensor, shard: Shard | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        if shard is None:  # the call the CUDA test patches keeps its three arguments
+            return tanh_gaussian_sample(mean, log_std, self.generator)
+        return tanh_gaussian_sample(mean, log_std, self.generator, shard)
+
+    @staticmethod
+    def _backward(loss: torch.Tensor, shard: Shard | None) -> None:
+        (loss if shard is None else loss * shard.weight).backward()
+
+    @staticmethod
+    def _grads(params: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The gradients of ``params`` that the backward passes reached (the same ones on every learner:
+        they run the same graph), left out as the optimisers leave them out."""
+        return [p.grad for p in params if p.grad is not None]
 
     @torch.no_grad()
     def action_gap(self, batch: TransitionBatch, n_random: int = 16, seed: int = 0) -> dict[str, float]:

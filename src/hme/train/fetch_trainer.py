@@ -66,6 +66,14 @@ class FetchTrainerConfig(BaseModel):
         description="Threads of the vector env's physics pool (None: every CPU of the process; results do "
         "not depend on it).",
     )
+    learners: int = Field(
+        1,
+        ge=1,
+        le=64,
+        description="Processes that share each SAC update, each on its part of the batch, their gradients "
+        "summed (hme.rl.data_parallel; docs/running.md). 1: the update in the main process. Other values "
+        "give other floating-point sums, so runs are reproducible for a given value only.",
+    )
     loop: Literal["sequential", "overlapped"] = Field(
         "sequential",
         description="'sequential': collect, then update; 'overlapped': collection in a second thread beside "
@@ -162,6 +170,11 @@ class FetchTrainerConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_windows(self) -> FetchTrainerConfig:
+        if self.learners > self.sac.batch_size:
+            raise ValueError(
+                f"trainer.learners={self.learners} cannot share batches of sac.batch_size="
+                f"{self.sac.batch_size} transitions: use at most {self.sac.batch_size} learners"
+            )
         for name, steps in (
             ("rollout_length", self.rollout_length),
             ("eval_direct_steps", self.eval_direct_steps),
@@ -178,6 +191,52 @@ def _rng(seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, stream]))
 
 
+def build_agent(config: RunConfig, device: str, learner: bool = False) -> tuple[Any, Any, Any]:
+    """The SAC agent of a ``fetch`` run, its competence estimator (or None) and its ``acl-vds`` Q-ensemble
+    (or None), all seeded from the run seed. A learner process of ``trainer.learners`` builds its replica
+    with this too (``learner=True``: CPU threads set to 1), then loads the main process's state."""
+    import torch
+
+    from hme.agent.competence import CompetenceEstimator, competence_auxiliary
+    from hme.agent.learning_progress import QueryProbability
+    from hme.agent.value_disagreement import build_q_ensemble, vds_auxiliary
+    from hme.envs.fetch_core import ACTION_DIM, observation_dim
+    from hme.rl.networks import build_actor_critic
+    from hme.rl.normalizer import RunningNormalizer
+    from hme.rl.sac import SACAgent
+    from hme.semantics.layout import layout
+
+    if learner:
+        torch.set_num_threads(1)
+    s: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
+    dim = layout(s.n_blocks).dim
+    obs_dim = observation_dim(s.n_blocks)
+    networks = build_actor_critic(
+        s.network, obs_dim=obs_dim, goal_dim=dim, action_dim=ACTION_DIM, seed=config.seed
+    )
+    sac = s.sac.model_copy(update={"device": device})
+    normalizer = RunningNormalizer(obs_dim, eps=s.normalizer.eps, clip=s.normalizer.clip)
+    competence = None
+    auxiliaries = []
+    if QueryProbability(s.queries).needs_competence or s.goals.needs_lp:
+        competence = CompetenceEstimator(s.n_blocks, s.competence, seed=config.seed + 104729)
+        auxiliaries.append(competence_auxiliary(competence))
+    ensemble = None
+    if s.goals.needs_value_ensemble:  # acl-vds: 3 TD-trained Q-networks (hme.agent.value_disagreement)
+        ensemble = build_q_ensemble(
+            s.network,
+            obs_dim=obs_dim,
+            goal_dim=dim,
+            action_dim=ACTION_DIM,
+            seed=config.seed + 15485863,
+            polyak=sac.polyak,
+            target_update_interval=sac.target_update_interval,
+        )
+        auxiliaries.append(vds_auxiliary(ensemble, lr=sac.lr_critic))
+    agent = SACAgent(networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919)
+    return agent, competence, ensemble
+
+
 class FetchTrainer:
     """The individual GANGSTR agent: batched collection, goal memory, semantic graph, SAC + HER."""
 
@@ -186,17 +245,14 @@ class FetchTrainer:
     def __init__(self, config: RunConfig, context: TrainerContext) -> None:
         import torch
 
-        from hme.agent.competence import CompetenceEstimator, competence_auxiliary, start_configuration
+        from hme.agent.competence import start_configuration
         from hme.agent.goal_memory import GoalMemory
         from hme.agent.learning_progress import QueryProbability
         from hme.agent.semantic_graph import SemanticGraph
-        from hme.agent.value_disagreement import build_q_ensemble, candidate_q_values, vds_auxiliary
+        from hme.agent.value_disagreement import candidate_q_values
         from hme.envs.fetch_core import ACTION_DIM, observation_dim
         from hme.rl.her import MultiCriteriaRelabeler
-        from hme.rl.networks import build_actor_critic
-        from hme.rl.normalizer import RunningNormalizer
         from hme.rl.replay import RolloutReplay
-        from hme.rl.sac import SACAgent
         from hme.semantics.layout import layout
 
         if context.device == "cpu":
@@ -204,37 +260,22 @@ class FetchTrainer:
         self.settings: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
         self.logger = context.logger
         s = self.settings
+        if s.learners > 1 and context.device != "cpu":
+            raise ValueError(
+                f"trainer.learners={s.learners} runs the updates in CPU processes; with device "
+                f"{context.device!r} set trainer.learners=1"
+            )
         self.seed = config.seed
         dim = layout(s.n_blocks).dim
         obs_dim = observation_dim(s.n_blocks)
         self.collect_rng = _rng(config.seed, 1)
         self.her_rng = _rng(config.seed, 2)  # stream 3: evaluations (hme.train.trainer.evaluation_rng)
         self.action_rng = _rng(config.seed, 4)
-        networks = build_actor_critic(
-            s.network, obs_dim=obs_dim, goal_dim=dim, action_dim=ACTION_DIM, seed=config.seed
-        )
-        sac = s.sac.model_copy(update={"device": context.device})
-        normalizer = RunningNormalizer(obs_dim, eps=s.normalizer.eps, clip=s.normalizer.clip)
         self.queries = QueryProbability(s.queries)
-        self.competence: CompetenceEstimator | None = None
-        auxiliaries = []
-        if self.queries.needs_competence or s.goals.needs_lp:
-            self.competence = CompetenceEstimator(s.n_blocks, s.competence, seed=config.seed + 104729)
-            auxiliaries.append(competence_auxiliary(self.competence))
-        ensemble = None
-        if s.goals.needs_value_ensemble:  # acl-vds: 3 TD-trained Q-networks (hme.agent.value_disagreement)
-            ensemble = build_q_ensemble(
-                s.network,
-                obs_dim=obs_dim,
-                goal_dim=dim,
-                action_dim=ACTION_DIM,
-                seed=config.seed + 15485863,
-                polyak=sac.polyak,
-                target_update_interval=sac.target_update_interval,
-            )
-            auxiliaries.append(vds_auxiliary(ensemble, lr=sac.lr_critic))
+        self.agent, self.competence, ensemble = build_agent(config, context.device)
+        self._build_replica = partial(build_agent, config, context.device, learner=True)
+        self._parallel: Any = None  # hme.rl.data_parallel.DataParallelUpdates, started by the first update
         self._query_start = start_configuration(s.n_blocks)
-        self.agent = SACAgent(networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919)
         self.replay = RolloutReplay(
             s.replay.capacity_transitions, s.rollout_length, obs_dim, dim, ACTION_DIM, achieved_dtype=np.int8
         )
@@ -382,12 +423,25 @@ class FetchTrainer:
     def _update(self) -> None:
         """The cycle's SAC updates on HER-relabelled batches of the replay."""
         with self.profile("updates"):
+            update = self._updater(self.settings.updates_per_cycle)
             for _ in range(self.settings.updates_per_cycle):
                 batch = self.sampler.sample(self.replay, self.agent.config.batch_size, self.her_rng)
                 stats = goal_statistics(batch)
-                for key, value in (*self.agent.update(batch).items(), *stats.items()):
+                for key, value in (*update(batch).items(), *stats.items()):
                     self._losses.setdefault(key, []).append(value)
                 self.counters["updates"] += 1
+
+    def _updater(self, updates: int) -> Any:
+        """``agent.update``, or with ``learners`` > 1 the data-parallel update, its learner processes
+        started by the run's first updates and told how many batches follow."""
+        if self.settings.learners == 1 or updates == 0:
+            return self.agent.update
+        if self._parallel is None:
+            from hme.rl.data_parallel import DataParallelUpdates
+
+            self._parallel = DataParallelUpdates(self.agent, self.settings.learners, self._build_replica)
+        self._parallel.begin(updates)
+        return self._parallel.update
 
     def _update_queries(self) -> None:
         if self.competence is not None:
@@ -485,6 +539,8 @@ class FetchTrainer:
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.agent.load_state_dict(state["agent"])
+        if self._parallel is not None:
+            self._parallel.invalidate()  # the learner processes take the loaded state before updating
         if "replay" in state:
             self.replay.load_state_dict(state["replay"])
         self.memory.load_state_dict(state["memory"])
@@ -508,6 +564,9 @@ class FetchTrainer:
             self.social.partner.close()
         if self._overlap is not None:
             self._overlap.close()
+        if self._parallel is not None:
+            self._parallel.close()
+            self._parallel = None
         self.evaluator.close()
         self.env.close()
 
