@@ -11,6 +11,9 @@ normaliser, planning). Modes, all measured in the same run:
   thread beside the updates (:mod:`hme.train.overlap`). Reports the wall time per cycle against the longer
   phase of the sequential run of the same settings (``cycle_over_longer_phase``) and the cores the process
   used on average (process CPU time / wall time, every thread counted).
+* ``learners`` (``--learners 1 2``): each loop again with ``trainer.learners`` data-parallel learner
+  processes (:mod:`hme.rl.data_parallel`); cores used then counts the learner processes' CPU time too,
+  read from ``/proc``, and ``speedup_over_sequential`` compares with the one-learner sequential cycle.
 * ``overlap`` (``--overlap``): the older two-process bound: the collection and the updates of a cycle timed
   in two processes running at the same time.
 * ``collection`` (``--collection-worlds K ...``): collection alone (:meth:`EpisodeRunner.collect` with the
@@ -52,27 +55,52 @@ def _trainer(preset: str, scale: str, overrides: list[str], seed: int) -> Any:
     return FetchTrainer(config, TrainerContext(None, logging.getLogger("bench"), "cpu"))
 
 
+def _learner_cpu_s(trainer: Any) -> float:
+    """CPU seconds used so far by the trainer's learner processes (``trainer.learners`` > 1; Linux)."""
+    if trainer._parallel is None:
+        return 0.0
+    ticks = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for process in trainer._parallel._processes:
+        fields = Path(f"/proc/{process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total / ticks
+
+
 def sequential(
-    preset: str, scale: str, overrides: list[str], cycles: int, loop: str = "sequential"
+    preset: str,
+    scale: str,
+    overrides: list[str],
+    cycles: int,
+    loop: str = "sequential",
+    learners: int = 1,
 ) -> dict[str, Any]:
-    """Warm the replay with one cycle, then time ``cycles`` cycles of the real loop (``trainer.loop``)."""
-    settings = [*overrides, "trainer.warmup_episodes=0", f"trainer.loop={loop}"]
+    """Warm the replay with one cycle (which also starts any learner processes), then time ``cycles``
+    cycles of the real loop (``trainer.loop``, ``trainer.learners``)."""
+    settings = [
+        *overrides,
+        "trainer.warmup_episodes=0",
+        f"trainer.loop={loop}",
+        f"trainer.learners={learners}",
+    ]
     trainer = _trainer(preset, scale, settings, seed=0)
     try:
         trainer._cycle(trainer.act)
         trainer.profile.take()
         before = dict(trainer.counters)
+        learner_cpu = _learner_cpu_s(trainer)
         start = time.perf_counter()
         cpu_start = time.process_time()
         for _ in range(cycles):
             trainer._cycle(trainer.act)
         wall = time.perf_counter() - start
-        cpu = time.process_time() - cpu_start
+        cpu = time.process_time() - cpu_start + _learner_cpu_s(trainer) - learner_cpu
         profile = trainer.profile.take()
         steps = trainer.counters["env_steps"] - before["env_steps"]
         updates = trainer.counters["updates"] - before["updates"]
         return {
-            "mode": loop,
+            "mode": loop if learners == 1 else f"{loop}, {learners} learners",
+            "learners": learners,
             "cycles": cycles,
             "cycle_s": wall / cycles,
             "cores_used": cpu / wall,
@@ -84,7 +112,7 @@ def sequential(
             / cycles,
             "update_s_per_cycle": profile["profile/updates"] / cycles,
             "wall_s": wall,
-            "process_cpu_s": cpu,
+            "process_cpu_s": cpu,  # the learner processes' CPU time included
             "env_steps": steps,
             "updates": updates,
             "env_steps_per_s": steps / wall,
@@ -301,6 +329,13 @@ def main() -> None:
         choices=["sequential", "overlapped"],
         help="trainer.loop values to time end to end (none: skip)",
     )
+    parser.add_argument(
+        "--learners",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="trainer.learners values to time with each loop (data-parallel updates)",
+    )
     parser.add_argument("--overlap", action="store_true", help="also measure the two-process overlap bound")
     parser.add_argument(
         "--collection-worlds", type=int, nargs="*", default=[], help="K values of the collection benchmark"
@@ -331,17 +366,20 @@ def main() -> None:
     for threads in args.physics_threads:
         overrides = [*args.overrides, f"trainer.physics_threads={threads}"]
         by_loop = {}
-        for loop in args.loops:
-            row = sequential(args.preset, args.scale, overrides, args.cycles, loop)
-            row["physics_threads"] = threads
-            row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
-            by_loop[loop] = row
-        if {"sequential", "overlapped"} <= set(by_loop):
+        for learners in args.learners:
+            for loop in args.loops:
+                row = sequential(args.preset, args.scale, overrides, args.cycles, loop, learners)
+                row["physics_threads"] = threads
+                row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
+                by_loop[row["mode"]] = row
+        if "sequential" in by_loop:  # every other mode against the one-learner sequential loop
             alone = by_loop["sequential"]
             longer = max(alone["collect_s_per_cycle"], alone["update_s_per_cycle"])
-            overlapped = by_loop["overlapped"]
-            overlapped["cycle_over_longer_phase"] = overlapped["cycle_s"] / longer
-            overlapped["speedup_over_sequential"] = alone["cycle_s"] / overlapped["cycle_s"]
+            for mode, row in by_loop.items():
+                if mode != "sequential":
+                    row["speedup_over_sequential"] = alone["cycle_s"] / row["cycle_s"]
+                if mode == "overlapped":
+                    row["cycle_over_longer_phase"] = row["cycle_s"] / longer
         for row in by_loop.values():
             results["runs"].append(row)
             print(json.dumps(row, indent=1), flush=True)

@@ -363,4 +363,7 @@ def test_default_cpus_follow_the_training_loop() -> None:
     assert default_cpus(fetch) == 24  # the physics pool can use one thread per world
     assert default_cpus({**fetch, "trainer": {**fetch["trainer"], "physics_threads": 6}}) == 6
     assert default_cpus({**fetch, "trainer": {"worlds": 24, "physics_threads": 6, "loop": "overlapped"}}) == 7
+    learners = {"worlds": 4, "physics_threads": 1, "learners": 2}
+    assert default_cpus({**fetch, "trainer": {**learners, "loop": "sequential"}}) == 2  # phases alternate
+    assert default_cpus({**fetch, "trainer": {**learners, "loop": "overlapped"}}) == 3
     assert default_cpus({"kind": "maze", "trainer": {}}) == 1

@@ -52,14 +52,16 @@ def default_cpus(config: Mapping[str, Any]) -> int:
     """CPUs one run keeps busy, from its resolved config (the request when --cpus-per-run is not given).
 
     A Fetch run steps its worlds on a physics pool of ``physics_threads`` threads (unset: one per world
-    is what the pool can use) and, with ``loop: overlapped``, updates on one more core meanwhile; with
-    ``loop: sequential`` the updates alternate with the physics. Other runs (maze) use one core.
+    is what the pool can use) and updates on ``learners`` cores (one per learner process); with
+    ``loop: sequential`` the two phases alternate, with ``loop: overlapped`` they run at the same time.
+    Other runs (maze) use one core.
     """
     trainer = config.get("trainer") or {}
     if config.get("kind") != "fetch":
         return 1
     physics = int(trainer.get("physics_threads") or trainer.get("worlds") or 1)
-    return physics + (1 if trainer.get("loop") == "overlapped" else 0)
+    learners = int(trainer.get("learners") or 1)
+    return physics + learners if trainer.get("loop") == "overlapped" else max(physics, learners)
 
 
 def _ray_task(job: RunJob) -> Iterator[tuple[str, int, str] | JobResult]:
