@@ -157,6 +157,11 @@ class DataParallelUpdates:
     def __init__(self, agent: SACAgent, learners: int, build_agent: Callable[[], Any]) -> None:
         if isinstance(learners, bool) or not isinstance(learners, int) or learners < 2:
             raise ValueError(f"learners must be an integer >= 2, got {learners!r}")
+        if not dist.is_available():
+            raise RuntimeError(
+                "data-parallel updates need torch.distributed, which this torch build lacks; "
+                "use trainer.learners=1"
+            )
         if agent.device.type != "cpu":
             raise ValueError(f"data-parallel updates run on the CPU, got an agent on {agent.device}")
         shard_rows(agent.config.batch_size, learners, 0)  # refuses a batch smaller than the learners
