@@ -290,12 +290,14 @@ class DataParallelUpdates:
         return [conn.recv() for conn in self._conns]
 
     def close(self) -> None:
-        """Stop the learner processes and remove the rendezvous files."""
+        """Stop the learner processes and remove the rendezvous files. Learners interrupted in the middle
+        of announced updates (an error or Ctrl-C in the main process) wait for batches, not messages, so
+        they are terminated at once."""
         for conn in self._conns:
             with contextlib.suppress(OSError, EOFError):
                 conn.send(("stop",))
         for process in self._processes:
-            process.join(timeout=10)
+            process.join(timeout=0 if self._pending else 10)
             if process.is_alive():
                 process.terminate()
                 process.join(timeout=5)
@@ -303,6 +305,7 @@ class DataParallelUpdates:
             conn.close()
         self._conns, self._processes = [], []
         self._group = None
+        self._pending = 0
         shutil.rmtree(self._dir, ignore_errors=True)
 
     def __del__(self) -> None:
