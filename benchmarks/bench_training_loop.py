@@ -61,8 +61,8 @@ def _learner_cpu_s(trainer: Any) -> float:
         return 0.0
     ticks = os.sysconf("SC_CLK_TCK")
     total = 0
-    for process in trainer._parallel._processes:
-        fields = Path(f"/proc/{process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+    for pid in trainer._parallel.pids:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
         total += int(fields[11]) + int(fields[12])  # utime, stime
     return total / ticks
 
@@ -372,14 +372,14 @@ def main() -> None:
                 row["physics_threads"] = threads
                 row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
                 by_loop[row["mode"]] = row
-        if "sequential" in by_loop:  # every other mode against the one-learner sequential loop
-            alone = by_loop["sequential"]
-            longer = max(alone["collect_s_per_cycle"], alone["update_s_per_cycle"])
-            for mode, row in by_loop.items():
-                if mode != "sequential":
-                    row["speedup_over_sequential"] = alone["cycle_s"] / row["cycle_s"]
-                if mode == "overlapped":
-                    row["cycle_over_longer_phase"] = row["cycle_s"] / longer
+        sequential_rows = {r["learners"]: r for r in by_loop.values() if r["mode"].startswith("sequential")}
+        for mode, row in by_loop.items():
+            if mode != "sequential" and 1 in sequential_rows:  # against the one-learner sequential loop
+                row["speedup_over_sequential"] = sequential_rows[1]["cycle_s"] / row["cycle_s"]
+            alone = sequential_rows.get(row["learners"])
+            if mode.startswith("overlapped") and alone is not None:  # same learners, phases alone
+                longer = max(alone["collect_s_per_cycle"], alone["update_s_per_cycle"])
+                row["cycle_over_longer_phase"] = row["cycle_s"] / longer
         for row in by_loop.values():
             results["runs"].append(row)
             print(json.dumps(row, indent=1), flush=True)

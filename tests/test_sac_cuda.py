@@ -64,7 +64,7 @@ def shared_noise(monkeypatch: pytest.MonkeyPatch) -> None:
     generators: dict[int, torch.Generator] = {}
 
     def sample(
-        mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None
+        mean: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None, shard: None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         cpu_generator = generators.setdefault(id(generator), torch.Generator().manual_seed(11))
         noise = torch.randn(mean.shape, generator=cpu_generator, dtype=mean.dtype).to(mean.device)

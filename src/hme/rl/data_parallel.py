@@ -88,10 +88,14 @@ def _pack(batch: TensorBatch) -> tuple[torch.Tensor, list[tuple[int, ...]]]:
     return torch.cat([field.reshape(rows, -1) for field in batch], dim=1), shapes
 
 
+def _widths(shapes: list[tuple[int, ...]]) -> list[int]:
+    """Columns of each field in a packed batch."""
+    return [int(torch.Size(shape).numel()) for shape in shapes]
+
+
 def _unpack(packed: torch.Tensor, shapes: list[tuple[int, ...]]) -> TensorBatch:
     rows = packed.shape[0]
-    widths = [int(torch.Size(shape).numel()) for shape in shapes]
-    fields = packed.split(widths, dim=1)
+    fields = packed.split(_widths(shapes), dim=1)
     return TensorBatch(*(f.reshape(rows, *shape) for f, shape in zip(fields, shapes, strict=True)))
 
 
@@ -104,8 +108,7 @@ def _serve(
 ) -> None:
     """A learner process: builds its replica, then follows rank 0's messages until told to stop."""
     try:
-        built = build_agent()
-        agent: SACAgent = built[0] if isinstance(built, tuple) else built
+        agent: SACAgent = build_agent()
         conn.send(("ready",))
         group = _process_group(store_path, rank, learners)
         reduce = _summing(group)
@@ -126,8 +129,7 @@ def _serve(
                 agent.generator.set_state(generator_state)
                 rows = shard_rows(batch_size, learners, rank)
                 shard = Shard(rows, batch_size, (rows.stop - rows.start) / batch_size, reduce)
-                width = sum(int(torch.Size(shape).numel()) for shape in shapes)
-                buffer = torch.empty(rows.stop - rows.start, width)
+                buffer = torch.empty(rows.stop - rows.start, sum(_widths(shapes)))
                 for _ in range(updates):
                     group.recv([buffer], 0, _UPDATE_TAG).wait()
                     agent.update_tensors(_unpack(buffer, shapes), shard)
@@ -149,7 +151,7 @@ class DataParallelUpdates:
         agent: the run's agent (rank 0's replica; acting, evaluation and checkpoints use it).
         learners: processes sharing each update, this one included (>= 2).
         build_agent: a picklable callable that builds an identical agent in a fresh process (its state
-            is then loaded from ``agent``); it may return a tuple whose first item is the agent.
+            is then loaded from ``agent``).
 
     Use :meth:`begin` before a run of updates, then :meth:`update` once per batch.
     """
@@ -190,6 +192,11 @@ class DataParallelUpdates:
         self._pending = 0  # updates announced by begin() and not run yet
         self._announce: int | None = None  # updates of begin() whose message waits for the first batch
         self._reduce: Any = None
+
+    @property
+    def pids(self) -> list[int]:
+        """Process ids of the learner processes (rank 1 first)."""
+        return [process.pid for process in self._processes]
 
     def invalidate(self) -> None:
         """The agent's state changed outside an update (a checkpoint was loaded): resend it first."""

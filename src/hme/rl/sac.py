@@ -274,7 +274,7 @@ class SACAgent:
 
         with torch.no_grad():
             next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
-            next_action, next_log_prob = self._sample(next_mean, next_log_std, shard)
+            next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, self.generator, shard)
             q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
             next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
             target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
@@ -290,7 +290,7 @@ class SACAgent:
         for p in self._critic_params:
             p.requires_grad_(False)
         mean, log_std = self.actor(b.obs, b.achieved, b.goal)
-        new_action, log_prob = self._sample(mean, log_std, shard)
+        new_action, log_prob = tanh_gaussian_sample(mean, log_std, self.generator, shard)
         q1_pi, q2_pi = self.critic(b.obs, b.achieved, b.goal, new_action)
         actor_loss = (alpha * log_prob - torch.min(q1_pi, q2_pi)).mean()
         self.actor_optimizer.zero_grad(set_to_none=True)
@@ -337,13 +337,6 @@ class SACAgent:
         if self.updates % self.config.target_update_interval == 0:
             self.update_target()
         return metrics
-
-    def _sample(
-        self, mean: torch.Tensor, log_std: torch.Tensor, shard: Shard | None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        if shard is None:  # the call the CUDA test patches keeps its three arguments
-            return tanh_gaussian_sample(mean, log_std, self.generator)
-        return tanh_gaussian_sample(mean, log_std, self.generator, shard)
 
     @staticmethod
     def _backward(loss: torch.Tensor, shard: Shard | None) -> None:

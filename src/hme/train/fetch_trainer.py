@@ -191,12 +191,9 @@ def _rng(seed: int, stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, stream]))
 
 
-def build_agent(config: RunConfig, device: str, learner: bool = False) -> tuple[Any, Any, Any]:
+def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
     """The SAC agent of a ``fetch`` run, its competence estimator (or None) and its ``acl-vds`` Q-ensemble
-    (or None), all seeded from the run seed. A learner process of ``trainer.learners`` builds its replica
-    with this too (``learner=True``: CPU threads set to 1), then loads the main process's state."""
-    import torch
-
+    (or None), all seeded from the run seed."""
     from hme.agent.competence import CompetenceEstimator, competence_auxiliary
     from hme.agent.learning_progress import QueryProbability
     from hme.agent.value_disagreement import build_q_ensemble, vds_auxiliary
@@ -206,8 +203,6 @@ def build_agent(config: RunConfig, device: str, learner: bool = False) -> tuple[
     from hme.rl.sac import SACAgent
     from hme.semantics.layout import layout
 
-    if learner:
-        torch.set_num_threads(1)
     s: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
     dim = layout(s.n_blocks).dim
     obs_dim = observation_dim(s.n_blocks)
@@ -235,6 +230,15 @@ def build_agent(config: RunConfig, device: str, learner: bool = False) -> tuple[
         auxiliaries.append(vds_auxiliary(ensemble, lr=sac.lr_critic))
     agent = SACAgent(networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919)
     return agent, competence, ensemble
+
+
+def build_replica(config: RunConfig) -> Any:
+    """The agent alone, on one CPU thread: what a learner process of ``trainer.learners`` builds before it
+    loads the main process's state."""
+    import torch
+
+    torch.set_num_threads(1)
+    return build_agent(config, "cpu")[0]
 
 
 class FetchTrainer:
@@ -273,7 +277,7 @@ class FetchTrainer:
         self.action_rng = _rng(config.seed, 4)
         self.queries = QueryProbability(s.queries)
         self.agent, self.competence, ensemble = build_agent(config, context.device)
-        self._build_replica = partial(build_agent, config, context.device, learner=True)
+        self._build_replica = partial(build_replica, config)
         self._parallel: Any = None  # hme.rl.data_parallel.DataParallelUpdates, started by the first update
         self._query_start = start_configuration(s.n_blocks)
         self.replay = RolloutReplay(
