@@ -24,6 +24,13 @@ normaliser, planning). Modes, all measured in the same run:
   untrained policy's actions make contact-rich, costlier physics than uniform ones, so this one isolates
   what collection adds to the physics). Interleaved in each repeat, the best repeat of each kept; for each
   ``--scales`` entry (tiny: 2 blocks, small: 3 blocks).
+* ``learner`` (``--report``): the trainer's own SAC update on batches its HER sampler draws from its replay,
+  against a one-thread ``torch.matmul`` at the update's largest Linear call (FLOPs from the Linear layers,
+  as ``bench_sac_update.py`` counts them), sampling timed apart.
+
+``--report`` runs, for every ``--scales`` entry, the learner, the collection at the scale's own number of
+worlds and the loops, and ends with the four ratios of the loop measured in that one run: collection / raw
+physics, learner / matmul, cycle / longer phase, and cores used (the ``ratios`` entry of the JSON).
 
 Usage::
 
@@ -31,6 +38,8 @@ Usage::
         --physics-threads 1 --loops sequential overlapped --out benchmarks/results/training_loop.json
     python benchmarks/bench_training_loop.py --collection-worlds 4 16 64 --scales tiny small \
         --physics-threads 1 --loops --out benchmarks/results/collection.json
+    python benchmarks/bench_training_loop.py --report --scales tiny small --loops sequential overlapped \
+        --learners 1 2 --cycles 3 --physics-threads 1 --out benchmarks/results/training_loop_report.json
 """
 
 from __future__ import annotations
@@ -124,6 +133,28 @@ def sequential(
         }
     finally:
         trainer.close()
+
+
+def loop_rows(
+    preset: str, scale: str, overrides: list[str], cycles: int, loops: list[str], learners: list[int]
+) -> list[dict[str, Any]]:
+    """Every loop with every number of learners, each with its speed-up over the one-learner sequential
+    loop and (overlapped) its cycle over the longer phase of the sequential loop with the same learners."""
+    by_loop = {}
+    for count in learners:
+        for loop in loops:
+            row = sequential(preset, scale, overrides, cycles, loop, count)
+            row["scale"] = scale
+            by_loop[row["mode"]] = row
+    sequential_rows = {r["learners"]: r for r in by_loop.values() if r["mode"].startswith("sequential")}
+    for mode, row in by_loop.items():
+        if mode != "sequential" and 1 in sequential_rows:  # against the one-learner sequential loop
+            row["speedup_over_sequential"] = sequential_rows[1]["cycle_s"] / row["cycle_s"]
+        alone = sequential_rows.get(row["learners"])
+        if mode.startswith("overlapped") and alone is not None:  # same learners, phases alone
+            longer = max(alone["collect_s_per_cycle"], alone["update_s_per_cycle"])
+            row["cycle_over_longer_phase"] = row["cycle_s"] / longer
+    return list(by_loop.values())
 
 
 def _phase_worker(preset: str, scale: str, overrides: list[str], cycles: int, phase: str, queue: Any) -> None:
@@ -298,6 +329,83 @@ def collection(
     }
 
 
+def learner(preset: str, scale: str, overrides: list[str], updates: int, repeats: int) -> dict[str, Any]:
+    """The trainer's own SAC update against a one-thread ``torch.matmul`` at its largest Linear call.
+
+    After one warm cycle (which fills the replay), ``updates`` batches are sampled from the run's replay with
+    its own HER sampler, and each round times, one after the other: the matmul reference, the sampling of
+    ``updates`` batches and ``updates`` SAC updates on the sampled batches (normalisation and the move to
+    tensors included, as in the trainer). FLOPs are counted from the Linear layers actually called
+    (``bench_sac_update.update_flops``); the rates are by process CPU time, medians over the rounds."""
+    import statistics
+
+    import torch
+
+    from bench_sac_update import Timing, matmul_rates, update_flops
+
+    trainer = _trainer(preset, scale, [*overrides, "trainer.warmup_episodes=0", "trainer.learners=1"], seed=0)
+    device = torch.device("cpu")
+    try:
+        trainer._cycle(trainer.act)
+        size = trainer.agent.config.batch_size
+
+        def sample(_: object) -> object:
+            return trainer.sampler.sample(trainer.replay, size, trainer.her_rng)
+
+        batches = [sample(None) for _ in range(updates)]
+        flops, largest = update_flops(trainer.agent, batches[0])
+        update_timing, sample_timing, rates = Timing(), Timing(), []
+        for _ in range(repeats):
+            rates.append(matmul_rates(largest, device)[1])
+            sample_timing.measure(sample, range(updates), device)
+            update_timing.measure(trainer.agent.update, batches, device)
+        network = trainer.settings.network
+    finally:
+        trainer.close()
+    rate = statistics.median(rates)
+    update_s, sample_s = update_timing.cpu_s, sample_timing.cpu_s
+    return {
+        "mode": "learner",
+        "scale": scale,
+        "n_blocks": trainer.settings.n_blocks,
+        "network": network.kind,
+        "hidden": network.hidden,
+        "batch": size,
+        "updates_per_round": updates,
+        "rounds": repeats,
+        "gflop_per_update": flops / 1e9,
+        "largest_linear_call": list(largest),
+        "matmul_gflop_per_s": rate / 1e9,
+        "update_ms": 1e3 * update_s,
+        "her_sampling_ms": 1e3 * sample_s,
+        "fraction_of_matmul_update": flops / update_s / rate,
+        "fraction_of_matmul": flops / (update_s + sample_s) / rate,
+    }
+
+
+def ratios(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The four ratios of the training loop, one entry per scale and setting, from the rows of one run."""
+    out = []
+
+    def entry(row: dict[str, Any], ratio: str, setting: str, value: float) -> None:
+        out.append({"scale": row["scale"], "ratio": ratio, "setting": setting, "value": value})
+
+    for r in rows:
+        if r["mode"] == "collection":
+            setting = f"K = {r['worlds']}, {r['threads']} physics thread(s)"
+            entry(r, "collection / raw physics (random actions)", setting, r["ratio"])
+            entry(r, "collection / raw physics (the collection's actions)", setting, r["ratio_same_actions"])
+        elif r["mode"] == "learner":
+            setting = f"{r['network']}, hidden {r['hidden']}, batch {r['batch']}"
+            entry(r, "learner / matmul (update + HER sampling)", setting, r["fraction_of_matmul"])
+        elif "cores_used" in r:  # a loop's row
+            setting = f"{r['mode']}, {r['physics_threads']} physics thread(s)"
+            if "cycle_over_longer_phase" in r:
+                entry(r, "cycle / longer phase", setting, r["cycle_over_longer_phase"])
+            entry(r, "cores used", setting, r["cores_used"])
+    return out
+
+
 def _print_collection(rows: list[dict[str, Any]]) -> None:
     print(
         "| scale | K | threads | collection env steps/s | raw physics, random actions | ratio "
@@ -338,6 +446,15 @@ def main() -> None:
     )
     parser.add_argument("--overlap", action="store_true", help="also measure the two-process overlap bound")
     parser.add_argument(
+        "--report",
+        action="store_true",
+        help="for every --scales entry: the learner against matmul, the collection at the scale's own K "
+        "against the raw physics, and the loops; then the four ratios of the loop in one table",
+    )
+    parser.add_argument(
+        "--learner-updates", type=int, default=5, help="updates per timed round of the learner (--report)"
+    )
+    parser.add_argument(
         "--collection-worlds", type=int, nargs="*", default=[], help="K values of the collection benchmark"
     )
     parser.add_argument("--scales", nargs="+", default=["tiny", "small"], help="scales of the collection")
@@ -348,6 +465,8 @@ def main() -> None:
     args = parser.parse_args()
 
     import torch
+
+    from hme.experiments.presets import resolve
 
     torch.set_num_threads(1)
     results: dict[str, Any] = {
@@ -363,37 +482,36 @@ def main() -> None:
         "versions": {"python": platform.python_version(), "torch": torch.__version__},
         "runs": [],
     }
-    for threads in args.physics_threads:
-        overrides = [*args.overrides, f"trainer.physics_threads={threads}"]
-        by_loop = {}
-        for learners in args.learners:
-            for loop in args.loops:
-                row = sequential(args.preset, args.scale, overrides, args.cycles, loop, learners)
-                row["physics_threads"] = threads
-                row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
-                by_loop[row["mode"]] = row
-        sequential_rows = {r["learners"]: r for r in by_loop.values() if r["mode"].startswith("sequential")}
-        for mode, row in by_loop.items():
-            if mode != "sequential" and 1 in sequential_rows:  # against the one-learner sequential loop
-                row["speedup_over_sequential"] = sequential_rows[1]["cycle_s"] / row["cycle_s"]
-            alone = sequential_rows.get(row["learners"])
-            if mode.startswith("overlapped") and alone is not None:  # same learners, phases alone
-                longer = max(alone["collect_s_per_cycle"], alone["update_s_per_cycle"])
-                row["cycle_over_longer_phase"] = row["cycle_s"] / longer
-        for row in by_loop.values():
-            results["runs"].append(row)
-            print(json.dumps(row, indent=1), flush=True)
+
+    def add(row: dict[str, Any]) -> None:
+        row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
+        results["runs"].append(row)
+        print(json.dumps(row), flush=True)
+
     collection_rows = []
+    for scale in args.scales if args.report else [args.scale]:
+        if args.report:
+            add(learner(args.preset, scale, args.overrides, args.learner_updates, args.repeats))
+            worlds = resolve(args.preset, scale, args.overrides, seed=0, epochs=1).trainer.worlds
+            for threads in args.physics_threads:
+                row = collection(
+                    args.preset, scale, worlds, threads, args.rollouts, args.repeats, args.overrides
+                )
+                collection_rows.append(row)
+                add(row)
+        for threads in args.physics_threads:
+            overrides = [*args.overrides, f"trainer.physics_threads={threads}"]
+            for row in loop_rows(args.preset, scale, overrides, args.cycles, args.loops, args.learners):
+                row["physics_threads"] = threads
+                add(row)
     for scale in args.scales if args.collection_worlds else ():
         for worlds in args.collection_worlds:
             for threads in args.physics_threads:
                 row = collection(
                     args.preset, scale, worlds, threads, args.rollouts, args.repeats, args.overrides
                 )
-                row["loadavg"] = Path("/proc/loadavg").read_text().split()[:3]
                 collection_rows.append(row)
-                results["runs"].append(row)
-                print(json.dumps(row), flush=True)
+                add(row)
     if args.overlap:
         row = overlap(args.preset, args.scale, [*args.overrides, "trainer.physics_threads=1"], args.cycles)
         results["runs"].append(row)
@@ -403,6 +521,11 @@ def main() -> None:
     print(f"loadavg before {machine['loadavg_before']}, after {machine['loadavg_after']}")
     if collection_rows:
         _print_collection(collection_rows)
+    results["ratios"] = ratios(results["runs"])
+    if results["ratios"]:
+        print("| scale | ratio | setting | value |\n|---|---|---|---|")
+        for r in results["ratios"]:
+            print(f"| {r['scale']} | {r['ratio']} | {r['setting']} | {r['value']:.2f} |")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         temp = args.out.with_suffix(".tmp")

@@ -136,6 +136,45 @@ def test_two_block_aggregation_is_the_max_bit_for_bit() -> None:
     assert torch.equal(fast_grad, reduced_grad)
 
 
+@pytest.mark.parametrize("n_blocks", [2, 3, 5])
+def test_gnn_edge_inputs_are_the_pair_predicates_and_both_blocks_bit_for_bit(n_blocks: int) -> None:
+    """The one-gather edge inputs equal [ag[preds], g[preds], block(source), block(target)], edge by edge."""
+    graph = GraphIndex(n_blocks)
+    lay = layout(n_blocks)
+    obs, achieved, goal, _ = _inputs(n_blocks, batch=6, seed=2)
+    objects = obs[:, 10:].reshape(6, n_blocks, 15)
+    edges = [(s, t) for t in range(n_blocks) for s in range(n_blocks) if s != t]
+    inputs = graph.edge_inputs(obs, achieved, goal)
+    assert inputs.shape == (6, len(edges), 40)
+    for e, (s, t) in enumerate(edges):
+        preds = [
+            lay.close_index(s, t), lay.above_index(s, t), lay.above_index(t, s),
+            lay.on_table_index(s), lay.on_table_index(t),
+        ]  # fmt: skip
+        expected = torch.cat([achieved[:, preds], goal[:, preds], objects[:, s], objects[:, t]], dim=1)
+        assert torch.equal(inputs[:, e], expected)
+
+
+def test_mlp_equals_module_calls_bit_for_bit_and_fires_layer_hooks() -> None:
+    """The MLP's functional forward gives nn.Sequential's values and gradients; hooked layers still fire."""
+    from hme.rl.networks import mlp
+
+    net = mlp([7, 16, 9], relu_last=True)
+    reference = torch.nn.Sequential(*net)  # the same layer modules, called one by one
+    x = torch.randn(5, 7, generator=torch.Generator().manual_seed(1), requires_grad=True)
+    fast, slow = net(x), reference(x)
+    assert torch.equal(fast, slow)
+    fast_grads = torch.autograd.grad(fast.square().sum(), [x, *net.parameters()])
+    slow_grads = torch.autograd.grad(slow.square().sum(), [x, *net.parameters()])
+    assert all(torch.equal(a, b) for a, b in zip(fast_grads, slow_grads, strict=True))
+    assert list(net.state_dict()) == ["0.weight", "0.bias", "2.weight", "2.bias"]
+    seen = []
+    handle = net[2].register_forward_hook(lambda module, inputs, output: seen.append(output.shape))
+    net(x)
+    handle.remove()
+    assert seen == [torch.Size([5, 9])]
+
+
 @pytest.mark.parametrize("kind", list(NetworkKind))
 def test_initialisation_is_seeded(kind: str) -> None:
     a, b, c = _build(kind, 3, seed=5), _build(kind, 3, seed=5), _build(kind, 3, seed=6)

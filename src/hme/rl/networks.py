@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.nn.functional import linear
 
 from hme.rl.config import NetworkConfig, NetworkKind
 from hme.semantics.layout import layout, n_blocks_from_dim
@@ -67,14 +68,33 @@ class ActorCritic:
     critic: TwinCritic
 
 
-def mlp(sizes: list[int], relu_last: bool) -> nn.Sequential:
+class MLP(nn.Sequential):
+    """Linear and ReLU layers in sequence (the parameters and state-dict keys of an ``nn.Sequential``).
+
+    The forward pass calls the functional operations itself instead of each layer module: at the batch
+    sizes of acting (a few rows) a module call costs about as much as the layer's arithmetic, and the
+    operations, hence the results, are the same. A layer with hooks of its own (a FLOP counter, an
+    activation probe) is called as a module, so that they fire."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self._modules.values():
+            if layer._forward_hooks or layer._forward_pre_hooks:
+                x = layer(x)
+            elif isinstance(layer, nn.Linear):
+                x = linear(x, layer.weight, layer.bias)
+            else:
+                x = torch.relu(x)
+        return x
+
+
+def mlp(sizes: list[int], relu_last: bool) -> MLP:
     """Linear layers of the given widths with ReLU between them (and after the last if ``relu_last``)."""
     layers: list[nn.Module] = []
     for k in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[k], sizes[k + 1]))
         if k < len(sizes) - 2 or relu_last:
             layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 def xavier_init_(module: nn.Module, generator: torch.Generator) -> None:
@@ -132,21 +152,29 @@ class GraphIndex(nn.Module):
             ]
             for s, t in edges
         ]
-        self.register_buffer("source", torch.tensor([s for s, _ in edges]), persistent=False)
-        self.register_buffer("target", torch.tensor([t for _, t in edges]), persistent=False)
+        # Column e of the edge inputs, as positions in [achieved, goal, obs[:, BODY_DIM:]] (see edge_inputs).
+        dim = lay.dim
+        feature = torch.arange(OBJECT_DIM)
+        columns = [
+            torch.cat(
+                [
+                    torch.tensor(p),
+                    dim + torch.tensor(p),
+                    2 * dim + OBJECT_DIM * s + feature,
+                    2 * dim + OBJECT_DIM * t + feature,
+                ]
+            )
+            for (s, t), p in zip(edges, preds, strict=True)
+        ]
         self.register_buffer("pair_predicates", torch.tensor(preds), persistent=False)
+        self.register_buffer("edge_columns", torch.stack(columns), persistent=False)
 
-    def edge_inputs(self, objects: torch.Tensor, achieved: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """(B, E, 2*5 + 2*15) per-edge input: pair predicates in ag and g, source and target features."""
-        return torch.cat(
-            [
-                achieved[:, self.pair_predicates],
-                goal[:, self.pair_predicates],
-                objects[:, self.source],
-                objects[:, self.target],
-            ],
-            dim=-1,
-        )
+    def edge_inputs(self, obs: torch.Tensor, achieved: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """(B, E, 2*5 + 2*15) per-edge input: pair predicates in ag and g, source and target features.
+
+        One gather from the concatenated inputs: the edge inputs carry no gradient (the action is not among
+        them), and one indexing call costs a quarter of four at the batch sizes of acting."""
+        return torch.cat([achieved, goal, obs[:, BODY_DIM:]], dim=1)[:, self.edge_columns]
 
     def aggregate_max(self, messages: torch.Tensor) -> torch.Tensor:
         """(B, E, M) messages -> (B, N, M): max over each node's incoming edges.
@@ -196,7 +224,7 @@ class GNNActor(Actor):
         self, obs: torch.Tensor, achieved: torch.Tensor, goal: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         body, objects = _split_obs(obs, self.graph.n_blocks)
-        messages = self.edge(self.graph.edge_inputs(objects, achieved, goal))
+        messages = self.edge(self.graph.edge_inputs(obs, achieved, goal))
         pooled = self.trunk(_GNNTrunk.node_inputs(objects, self.graph.aggregate_max(messages), body))
         return self._split_head(self.readout(pooled))
 
@@ -227,7 +255,7 @@ class GNNCritic(TwinCritic):
         self, obs: torch.Tensor, achieved: torch.Tensor, goal: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         body, objects = _split_obs(obs, self.graph.n_blocks)
-        messages = self.edge(self.graph.edge_inputs(objects, achieved, goal))
+        messages = self.edge(self.graph.edge_inputs(obs, achieved, goal))
         aggregated = self.graph.aggregate_max(messages)
         node_inputs = _GNNTrunk.node_inputs(objects, aggregated, torch.cat([body, action], dim=-1))
         q1, q2 = (

@@ -229,7 +229,7 @@ class SACAgent:
         )
 
     # ---------------------------------------------------------------------------------------- act
-    @torch.no_grad()
+    @torch.inference_mode()  # no autograd bookkeeping at all: the actions leave as numpy arrays
     def act(
         self,
         obs: np.ndarray,
