@@ -172,8 +172,8 @@ class GraphIndex(nn.Module):
     def edge_inputs(self, obs: torch.Tensor, achieved: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """(B, E, 2*5 + 2*15) per-edge input: pair predicates in ag and g, source and target features.
 
-        One gather from the concatenated inputs: the edge inputs carry no gradient (the action is not among
-        them), and one indexing call costs a quarter of four at the batch sizes of acting."""
+        One gather from the concatenated inputs (``edge_columns``) instead of four indexing calls and a
+        concatenation of their results: at the batch sizes of acting, each call costs more than its data."""
         return torch.cat([achieved, goal, obs[:, BODY_DIM:]], dim=1)[:, self.edge_columns]
 
     def aggregate_max(self, messages: torch.Tensor) -> torch.Tensor:
