@@ -489,16 +489,18 @@ def main() -> None:
         print(json.dumps(row), flush=True)
 
     collection_rows = []
+
+    def add_collection(scale: str, worlds: int) -> None:
+        for threads in args.physics_threads:
+            row = collection(args.preset, scale, worlds, threads, args.rollouts, args.repeats, args.overrides)
+            collection_rows.append(row)
+            add(row)
+
     for scale in args.scales if args.report else [args.scale]:
         if args.report:
             add(learner(args.preset, scale, args.overrides, args.learner_updates, args.repeats))
-            worlds = resolve(args.preset, scale, args.overrides, seed=0, epochs=1).trainer.worlds
-            for threads in args.physics_threads:
-                row = collection(
-                    args.preset, scale, worlds, threads, args.rollouts, args.repeats, args.overrides
-                )
-                collection_rows.append(row)
-                add(row)
+            own = resolve(args.preset, scale, args.overrides, seed=0, epochs=1)
+            add_collection(scale, own.trainer.worlds)  # the scale's own K
         for threads in args.physics_threads:
             overrides = [*args.overrides, f"trainer.physics_threads={threads}"]
             for row in loop_rows(args.preset, scale, overrides, args.cycles, args.loops, args.learners):
@@ -506,12 +508,7 @@ def main() -> None:
                 add(row)
     for scale in args.scales if args.collection_worlds else ():
         for worlds in args.collection_worlds:
-            for threads in args.physics_threads:
-                row = collection(
-                    args.preset, scale, worlds, threads, args.rollouts, args.repeats, args.overrides
-                )
-                collection_rows.append(row)
-                add(row)
+            add_collection(scale, worlds)
     if args.overlap:
         row = overlap(args.preset, args.scale, [*args.overrides, "trainer.physics_threads=1"], args.cycles)
         results["runs"].append(row)

@@ -82,8 +82,10 @@ class MLP(nn.Sequential):
                 x = layer(x)
             elif isinstance(layer, nn.Linear):
                 x = linear(x, layer.weight, layer.bias)
-            else:
+            elif isinstance(layer, nn.ReLU):
                 x = torch.relu(x)
+            else:
+                x = layer(x)
         return x
 
 
@@ -152,22 +154,13 @@ class GraphIndex(nn.Module):
             ]
             for s, t in edges
         ]
-        # Column e of the edge inputs, as positions in [achieved, goal, obs[:, BODY_DIM:]] (see edge_inputs).
-        dim = lay.dim
-        feature = torch.arange(OBJECT_DIM)
-        columns = [
-            torch.cat(
-                [
-                    torch.tensor(p),
-                    dim + torch.tensor(p),
-                    2 * dim + OBJECT_DIM * s + feature,
-                    2 * dim + OBJECT_DIM * t + feature,
-                ]
-            )
-            for (s, t), p in zip(edges, preds, strict=True)
-        ]
-        self.register_buffer("pair_predicates", torch.tensor(preds), persistent=False)
-        self.register_buffer("edge_columns", torch.stack(columns), persistent=False)
+        pairs = torch.tensor(preds)
+        # Row e: the positions of edge e's inputs in [achieved, goal, obs[:, BODY_DIM:]] (see edge_inputs).
+        source, target = (torch.tensor(nodes)[:, None] for nodes in zip(*edges, strict=True))
+        block = 2 * lay.dim + torch.arange(OBJECT_DIM)
+        columns = [pairs, lay.dim + pairs, block + OBJECT_DIM * source, block + OBJECT_DIM * target]
+        self.register_buffer("pair_predicates", pairs, persistent=False)
+        self.register_buffer("edge_columns", torch.cat(columns, dim=1), persistent=False)
 
     def edge_inputs(self, obs: torch.Tensor, achieved: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """(B, E, 2*5 + 2*15) per-edge input: pair predicates in ag and g, source and target features.
