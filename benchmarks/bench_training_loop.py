@@ -14,6 +14,9 @@ normaliser, planning). Modes, all measured in the same run:
 * ``learners`` (``--learners 1 2``): each loop again with ``trainer.learners`` data-parallel learner
   processes (:mod:`hme.rl.data_parallel`); cores used then counts the learner processes' CPU time too,
   read from ``/proc``, and ``speedup_over_sequential`` compares with the one-learner sequential cycle.
+* The loop settings of a scale are built side by side and their cycles timed in turn, one cycle of each
+  per round (``"timed": "interleaved"`` in their rows), so that the ratios between them compare cycles
+  run within seconds of each other: this VM's speed drifts by 10-20 % over minutes.
 * ``overlap`` (``--overlap``): the older two-process bound: the collection and the updates of a cycle timed
   in two processes running at the same time.
 * ``collection`` (``--collection-worlds K ...``): collection alone (:meth:`EpisodeRunner.collect` with the
@@ -76,76 +79,96 @@ def _learner_cpu_s(trainer: Any) -> float:
     return total / ticks
 
 
-def sequential(
-    preset: str,
-    scale: str,
-    overrides: list[str],
-    cycles: int,
-    loop: str = "sequential",
-    learners: int = 1,
-) -> dict[str, Any]:
-    """Warm the replay with one cycle (which also starts any learner processes), then time ``cycles``
-    cycles of the real loop (``trainer.loop``, ``trainer.learners``)."""
-    settings = [
-        *overrides,
-        "trainer.warmup_episodes=0",
-        f"trainer.loop={loop}",
-        f"trainer.learners={learners}",
-    ]
-    trainer = _trainer(preset, scale, settings, seed=0)
-    try:
-        trainer._cycle(trainer.act)
-        trainer.profile.take()
+class TimedLoop:
+    """One loop setting's trainer (``trainer.loop``, ``trainer.learners``), warmed by one cycle (which fills
+    the replay and starts any learner processes), whose cycles are then timed one at a time.
+
+    A trainer between cycles uses no CPU (its collector thread, physics pool and learner processes wait),
+    so the settings of one scale live side by side and their cycles are timed in turn
+    (:func:`loop_rows`)."""
+
+    def __init__(self, preset: str, scale: str, overrides: list[str], loop: str, learners: int) -> None:
+        settings = [
+            *overrides,
+            "trainer.warmup_episodes=0",
+            f"trainer.loop={loop}",
+            f"trainer.learners={learners}",
+        ]
+        self.loop, self.learners = loop, learners
+        self.mode = loop if learners == 1 else f"{loop}, {learners} learners"
+        self.trainer = _trainer(preset, scale, settings, seed=0)
+        self.trainer._cycle(self.trainer.act)
+        self.trainer.profile.take()
+        self.cycles, self.wall, self.cpu, self.env_steps, self.updates = 0, 0.0, 0.0, 0, 0
+        self.profile: dict[str, float] = {}
+
+    def time_cycle(self) -> None:
+        """Run and time one more cycle."""
+        trainer = self.trainer
         before = dict(trainer.counters)
         learner_cpu = _learner_cpu_s(trainer)
-        start = time.perf_counter()
-        cpu_start = time.process_time()
-        for _ in range(cycles):
-            trainer._cycle(trainer.act)
-        wall = time.perf_counter() - start
-        cpu = time.process_time() - cpu_start + _learner_cpu_s(trainer) - learner_cpu
-        profile = trainer.profile.take()
-        steps = trainer.counters["env_steps"] - before["env_steps"]
-        updates = trainer.counters["updates"] - before["updates"]
+        start, cpu_start = time.perf_counter(), time.process_time()
+        trainer._cycle(trainer.act)
+        self.wall += time.perf_counter() - start
+        self.cpu += time.process_time() - cpu_start + _learner_cpu_s(trainer) - learner_cpu
+        for key, value in trainer.profile.take().items():
+            self.profile[key] = self.profile.get(key, 0.0) + value
+        self.env_steps += trainer.counters["env_steps"] - before["env_steps"]
+        self.updates += trainer.counters["updates"] - before["updates"]
+        self.cycles += 1
+
+    def row(self) -> dict[str, Any]:
+        """The timed cycles' throughput and per-phase profile."""
+        profile, wall, cycles = self.profile, self.wall, self.cycles
+        collect = profile.get("profile/collection")  # the overlapped loop's collector, beside the updates
+        if collect is None:
+            collect = sum(profile[f"profile/{phase}"] for phase in ("physics", "inference", "bookkeeping"))
         return {
-            "mode": loop if learners == 1 else f"{loop}, {learners} learners",
-            "learners": learners,
+            "mode": self.mode,
+            "learners": self.learners,
             "cycles": cycles,
             "cycle_s": wall / cycles,
-            "cores_used": cpu / wall,
-            "collect_s_per_cycle": (
-                profile["profile/collection"]
-                if "profile/collection" in profile
-                else sum(profile[f"profile/{phase}"] for phase in ("physics", "inference", "bookkeeping"))
-            )
-            / cycles,
+            "cores_used": self.cpu / wall,
+            "collect_s_per_cycle": collect / cycles,
             "update_s_per_cycle": profile["profile/updates"] / cycles,
             "wall_s": wall,
-            "process_cpu_s": cpu,  # the learner processes' CPU time included
-            "env_steps": steps,
-            "updates": updates,
-            "env_steps_per_s": steps / wall,
-            "updates_per_s": updates / wall,
-            "physics_steps_per_s": steps / profile["profile/physics"],
-            "update_ms": 1000 * profile["profile/updates"] / max(updates, 1),
+            "process_cpu_s": self.cpu,  # the learner processes' CPU time included
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "env_steps_per_s": self.env_steps / wall,
+            "updates_per_s": self.updates / wall,
+            "physics_steps_per_s": self.env_steps / profile["profile/physics"],
+            "update_ms": 1000 * profile["profile/updates"] / max(self.updates, 1),
             "profile_s": profile,
             "profile_fraction": {key: value / wall for key, value in profile.items()},
         }
-    finally:
-        trainer.close()
+
+    def close(self) -> None:
+        self.trainer.close()
 
 
 def loop_rows(
     preset: str, scale: str, overrides: list[str], cycles: int, loops: list[str], learners: list[int]
 ) -> list[dict[str, Any]]:
     """Every loop with every number of learners, each with its speed-up over the one-learner sequential
-    loop and (overlapped) its cycle over the longer phase of the sequential loop with the same learners."""
-    by_loop = {}
-    for count in learners:
-        for loop in loops:
-            row = sequential(preset, scale, overrides, cycles, loop, count)
-            row["scale"] = scale
-            by_loop[row["mode"]] = row
+    loop and (overlapped) its cycle over the longer phase of the sequential loop with the same learners.
+
+    The settings' cycles are timed in turn (a cycle of each, ``cycles`` times), so that a slow spell of the
+    machine falls on every setting alike instead of on whichever ran then: the ratios compare cycles
+    measured within seconds of each other."""
+    timers: list[TimedLoop] = []
+    try:
+        for count in learners:
+            for loop in loops:
+                timers.append(TimedLoop(preset, scale, overrides, loop, count))
+        for _ in range(cycles):
+            for timer in timers:
+                timer.time_cycle()
+        rows = [timer.row() for timer in timers]
+    finally:
+        for timer in timers:
+            timer.close()
+    by_loop = {row["mode"]: {**row, "scale": scale, "timed": "interleaved"} for row in rows}
     sequential_rows = {r["learners"]: r for r in by_loop.values() if r["mode"].startswith("sequential")}
     for mode, row in by_loop.items():
         if mode != "sequential" and 1 in sequential_rows:  # against the one-learner sequential loop
