@@ -94,7 +94,7 @@ class TimedLoop:
             f"trainer.loop={loop}",
             f"trainer.learners={learners}",
         ]
-        self.loop, self.learners = loop, learners
+        self.learners = learners
         self.mode = loop if learners == 1 else f"{loop}, {learners} learners"
         self.trainer = _trainer(preset, scale, settings, seed=0)
         self.trainer._cycle(self.trainer.act)
