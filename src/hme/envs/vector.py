@@ -25,6 +25,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from hme.envs import fetch_core as core
+from hme.envs import fetch_starts
 from hme.envs.fetch_manipulate import ObsDict, action_space, observation_space
 from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene
 from hme.envs.render import OffscreenRenderer, check_render_mode, viewer_camera
@@ -208,6 +209,31 @@ class FetchManipulateVectorEnv(VectorEnv):
         rows = np.flatnonzero(self._mask(mask, "mask"))
         self._goals[rows] = self._goal_rows(goals, rows, "goals")
         return self._observation()
+
+    def arrange_starts(
+        self,
+        held_rows: np.ndarray,
+        held_blocks: np.ndarray,
+        stack_rows: np.ndarray,
+        stack_orders: np.ndarray,
+    ) -> ObsDict:
+        """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
+        ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
+        the blocks of ``stack_orders[i]`` (base first, -1 padding); returns the observation."""
+        held_rows = np.asarray(held_rows, dtype=np.int64)
+        stack_rows = np.asarray(stack_rows, dtype=np.int64)
+        if held_rows.size:
+            fetch_starts.hold_blocks(self._world, self._ids, held_rows, held_blocks)
+        if stack_rows.size:
+            fetch_starts.stack_blocks(self._world, self._ids, stack_rows, stack_orders)
+        rows = np.unique(np.concatenate([held_rows, stack_rows]))  # mujoco.batch wants sorted ids
+        if rows.size:
+            self.batch.forward(rows)
+        return self._observation()
+
+    def blocks_clear_of_gripper(self, rows: np.ndarray) -> np.ndarray:
+        """(n, N) whether each block of worlds ``rows`` may be the base of a stack of three or more."""
+        return fetch_starts.stack_base_clear(self._world, self._ids, np.asarray(rows, dtype=np.int64))
 
     @property
     def goals(self) -> np.ndarray:

@@ -116,10 +116,23 @@ class NormalizerConfig(_Strict):
 
 
 class ReplayConfig(_Strict):
-    """Replay memory size."""
+    """Replay memory size, and how batches choose their rollouts."""
 
     capacity_transitions: int = Field(
         1_000_000, ge=1, description="transitions held (rounded down to whole rollouts)"
+    )
+    stratified: bool = Field(
+        False,
+        description="Fetch: draw each sample's rollout by the class of the configuration it ended in (a "
+        "class, then a rollout of it; DECSTR's scheme, departure from the paper: hme.rl.stratified); False: "
+        "uniformly over stored rollouts (paper)",
+    )
+    stratum_power: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="stratified replay: a class's weight is (its stored rollouts) ** power; 0: uniform over "
+        "the classes present (DECSTR), 1: uniform over rollouts",
     )
 
 

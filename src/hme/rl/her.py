@@ -21,13 +21,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 import numpy as np
 
 from hme.rl.config import ConfigurationReward, HERStrategy, parse_choice, relabel_probability
 from hme.rl.replay import RolloutReplay
 from hme.semantics.layout import incremental_reward, layout
+
+if TYPE_CHECKING:
+    from hme.rl.stratified import StratifiedRollouts
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """``reward(next_achieved, goal) -> float32 (B,)``, vectorised over the batch."""
@@ -107,7 +110,12 @@ class _Draw(NamedTuple):
 
 
 def _draw(
-    replay: RolloutReplay, batch_size: int, strategy: HERStrategy, n_units: int, rng: np.random.Generator
+    replay: RolloutReplay,
+    batch_size: int,
+    strategy: HERStrategy,
+    n_units: int,
+    rng: np.random.Generator,
+    rollouts: StratifiedRollouts | None = None,
 ) -> _Draw:
     if replay.size == 0:
         raise ValueError("cannot sample from an empty replay buffer; store rollouts first")
@@ -116,7 +124,10 @@ def _draw(
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     T = replay.horizon
-    rollout = rng.integers(0, replay.size, size=batch_size)
+    if rollouts is None:
+        rollout = rng.integers(0, replay.size, size=batch_size)
+    else:
+        rollout = rollouts.draw(batch_size, rng)
     t = rng.integers(0, T, size=batch_size)
     offset_u = rng.random(batch_size)
     relabel_u = rng.random((batch_size, n_units))
@@ -199,6 +210,8 @@ class MultiCriteriaRelabeler:
         self.relabel_probability = relabel_probability(k)
         self.reward_kind = parse_choice(ConfigurationReward, reward, "reward")
         self.reward_fn = configuration_reward(self.reward_kind)
+        self.rollouts: StratifiedRollouts | None = None
+        """Set to draw rollouts by outcome stratum (:mod:`hme.rl.stratified`); None: uniformly."""
 
     def predicate_mask(self, selected_objects: np.ndarray) -> np.ndarray:
         """(B, D) predicates to relabel for (B, N) boolean selected objects: those concerning any of them."""
@@ -206,13 +219,14 @@ class MultiCriteriaRelabeler:
         return (selected[:, :, None] & self.layout.object_masks[None]).any(axis=1)
 
     def sample(self, replay: RolloutReplay, batch_size: int, rng: np.random.Generator) -> TransitionBatch:
-        """B transitions drawn uniformly over stored transitions, goals relabelled per object."""
+        """B transitions drawn uniformly over stored transitions (or their rollouts by outcome stratum, when
+        :attr:`rollouts` is set), goals relabelled per object."""
         if replay.goal_dim != self.layout.dim or replay.achieved_dim != self.layout.dim:
             raise ValueError(
                 f"replay holds goals of width {replay.goal_dim}; "
                 f"{self.layout.n_blocks} blocks need {self.layout.dim}"
             )
-        draw = _draw(replay, batch_size, self.strategy, self.layout.n_blocks, rng)
+        draw = _draw(replay, batch_size, self.strategy, self.layout.n_blocks, rng, self.rollouts)
         arrays = replay.arrays()
         relabel = self.predicate_mask(draw.relabel_u < self.relabel_probability)
         original = arrays.goal[draw.rollout]

@@ -13,7 +13,10 @@ told before (internalized) is discovered when it is first reached. Columns (:dat
 * ``class``: its evaluation class (:data:`hme.goals.evaluation.CLASS_NAMES`), or ``other``;
 * ``source``: how that rollout was driven: ``warmup`` (random actions), ``individual`` (the agent's own goal,
   from its goal source), ``frontier``, ``beyond`` or ``consolidation`` (the partner's goals), Go-Explore's
-  ``stepping_stone`` and ``explore`` (:data:`hme.train.fetch_social.PHASE_NAMES`).
+  ``stepping_stone`` and ``explore`` (:data:`hme.train.fetch_social.PHASE_NAMES`);
+* ``start``: how that rollout's episode started (:data:`hme.train.fetch_starts.START_NAMES`): ``coplanar``
+  (always, unless ``trainer.starts`` draws other starts), ``held`` or ``stack``. Files written before this
+  column existed read as ``coplanar``.
 
 Rows of one rollout come in world order. They are kept in memory during an epoch and appended (fsynced)
 when the epoch's training ends, before its checkpoint; on resume the runner drops the rows of epochs after
@@ -34,7 +37,17 @@ from hme.goals.partner import OTHER_CLASS
 from hme.train.fetch_social import PHASE_NAMES
 from hme.train.run_dir import MetricsFile, RunDirError, RunPaths
 
-DISCOVERY_COLUMNS: tuple[str, ...] = ("epoch", "episode", "env_step", "configuration", "class", "source")
+DISCOVERY_COLUMNS: tuple[str, ...] = (
+    "epoch",
+    "episode",
+    "env_step",
+    "configuration",
+    "class",
+    "source",
+    "start",
+)
+OPTIONAL_COLUMNS: dict[str, str] = {"start": "coplanar"}
+"""Columns that older files lack, and the value they read as."""
 WARMUP = "warmup"
 """The ``source`` of rollouts of the random-action warm-up."""
 SOURCES: tuple[str, ...] = (WARMUP, *PHASE_NAMES.values())
@@ -59,11 +72,20 @@ class DiscoveryLog:
         self.n_blocks = n_blocks
         self.pending: list[dict[str, Any]] = []
 
-    def record(self, codes: np.ndarray, episodes: np.ndarray, env_step: int, sources: list[str]) -> None:
-        """Keep one row per discovered configuration (aligned ``codes``, ``episodes``, ``sources``)."""
+    def record(
+        self,
+        codes: np.ndarray,
+        episodes: np.ndarray,
+        env_step: int,
+        sources: list[str],
+        starts: list[str] | None = None,
+    ) -> None:
+        """Keep one row per discovered configuration (aligned ``codes``, ``episodes``, ``sources`` and
+        ``starts``; ``starts`` None: all coplanar)."""
         classes = class_labels(codes, self.n_blocks)
-        for code, episode, label, source in zip(
-            np.asarray(codes).tolist(), np.asarray(episodes).tolist(), classes, sources, strict=True
+        starts = [OPTIONAL_COLUMNS["start"]] * len(sources) if starts is None else starts
+        for code, episode, label, source, start in zip(
+            np.asarray(codes).tolist(), np.asarray(episodes).tolist(), classes, sources, starts, strict=True
         ):
             self.pending.append(
                 {
@@ -72,6 +94,7 @@ class DiscoveryLog:
                     "configuration": int(code),
                     "class": label,
                     "source": source,
+                    "start": start,
                 }
             )
 
@@ -94,6 +117,7 @@ class Discovery:
     configuration: int
     label: str
     source: str
+    start: str = "coplanar"
 
 
 def read_discoveries(path: Path) -> list[Discovery]:
@@ -104,7 +128,7 @@ def read_discoveries(path: Path) -> list[Discovery]:
     if not path.is_file():
         raise RunDirError(f"{path} does not exist")
     table = MetricsFile(path)
-    missing = [column for column in DISCOVERY_COLUMNS if column not in table.columns]
+    missing = [c for c in DISCOVERY_COLUMNS if c not in table.columns and c not in OPTIONAL_COLUMNS]
     if missing:
         raise RunDirError(f"{path} lacks the column(s) {', '.join(missing)}")
     return [
@@ -115,6 +139,7 @@ def read_discoveries(path: Path) -> list[Discovery]:
             int(row["configuration"]),
             row["class"],
             row["source"],
+            row.get("start") or OPTIONAL_COLUMNS["start"],
         )
         for row in table.read_raw()
     ]
@@ -122,6 +147,7 @@ def read_discoveries(path: Path) -> list[Discovery]:
 
 __all__ = [
     "DISCOVERY_COLUMNS",
+    "OPTIONAL_COLUMNS",
     "SOURCES",
     "WARMUP",
     "Discovery",

@@ -28,6 +28,7 @@ from hme.agent.semantic_graph import cap_path
 from hme.agent.stability import reached_stably
 from hme.semantics.configuration import pack_configurations, unpack_configurations
 from hme.train.fetch_social import EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
+from hme.train.fetch_starts import HELD, STACK
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -36,6 +37,7 @@ if TYPE_CHECKING:
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.vector import FetchManipulateVectorEnv
     from hme.train.fetch_social import SocialEpisodes
+    from hme.train.fetch_starts import StartSampler
 
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``act(obs (K, O), achieved (K, D), goal (K, D)) -> actions (K, 4)``, one batched call per step."""
@@ -92,6 +94,9 @@ class RolloutBatch(NamedTuple):
     episode: np.ndarray | None = None
     """(K,) int64 number of each world's episode in the run: 1-based, in the order episodes start (worlds in
     index order within a rollout), as the ``episodes`` counter counts them; set by
+    :meth:`EpisodeRunner.collect`, None elsewhere."""
+    start: np.ndarray | None = None
+    """(K,) int8 start type of each world's episode (:data:`hme.train.fetch_starts.START_NAMES`); set by
     :meth:`EpisodeRunner.collect`, None elsewhere."""
 
     def codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -232,6 +237,9 @@ class EpisodeRunner:
         skip_satisfied_goals: draw an episode's goal among the known goals other than its start
             configuration (a goal already satisfied teaches nothing); a social episode that starts at
             its frontier goal pursues the partner's beyond goal from its first rollout.
+        starts: the training start distribution (:mod:`hme.train.fetch_starts`), applied to every reset
+            world; None: every reset is coplanar (the paper). A world that starts an episode without a
+            reset keeps the start type of the episode before.
     """
 
     def __init__(
@@ -242,8 +250,10 @@ class EpisodeRunner:
         settings: PlannerSettings,
         reset_between_episodes: Literal["always", "if_fallen"],
         skip_satisfied_goals: bool = False,
+        starts: StartSampler | None = None,
     ) -> None:
         self.env = env
+        self.starts = starts
         self.skip_satisfied_goals = skip_satisfied_goals
         self.horizon = horizon
         self.stability_window = stability_window
@@ -252,6 +262,7 @@ class EpisodeRunner:
         self.n_blocks = env.n_blocks
         self.impossible_goal = -np.ones(env.layout.dim, dtype=np.int8)
         self._needs_reset = np.ones(env.num_envs, dtype=bool)  # worlds never reset yet
+        self.start_kind = np.zeros(env.num_envs, dtype=np.int8)  # each world's episode start type
 
     def collect(
         self,
@@ -298,7 +309,9 @@ class EpisodeRunner:
                 act if social is None or not exploring.any() else explore_act(act, exploring, social.rng)
             )
             batch, obs = run_rollout(self.env, obs, rollout_act, self.horizon, self.stability_window, profile)
-            on_rollout(batch._replace(phase=phase.copy(), episode=number.copy()))
+            on_rollout(
+                batch._replace(phase=phase.copy(), episode=number.copy(), start=self.start_kind.copy())
+            )
             with profile("bookkeeping"):
                 in_episode = batch.success & np.array([bool(p) for p in pending])
                 if social is not None:
@@ -306,7 +319,9 @@ class EpisodeRunner:
                     if not last:  # no beyond goal nor exploration that the cycle's end would cut
                         self._social_transitions(batch, in_episode, pending, phase, social)
                     ended = np.ones(k, dtype=bool) if last else ~in_episode
-                    social.episodes_ended(batch.achieved[ended, -1], batch.stable[ended])
+                    social.episodes_ended(
+                        batch.achieved[ended, -1], batch.stable[ended], self.start_kind[ended]
+                    )
                     phase[ended] = INDIVIDUAL
         return CycleCounts(episodes, rollouts_per_world * k, rollouts_per_world * k * self.horizon)
 
@@ -338,6 +353,8 @@ class EpisodeRunner:
         if reset.any():
             with profile("physics"):
                 obs, _ = env.reset(seed=seeds, options={"reset_mask": reset})
+                if self.starts is not None:
+                    obs = self._arrange_starts(np.flatnonzero(reset))
             self._needs_reset[reset] = False
         with profile("bookkeeping"):
             rows = np.flatnonzero(starting)
@@ -367,6 +384,14 @@ class EpisodeRunner:
                 for i, (world, path) in enumerate(zip(rows.tolist(), paths, strict=True)):
                     pending[world] = [at_frontier[i]] if i in at_frontier else path
         return obs
+
+    def _arrange_starts(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Draw the start type of each just-reset world of ``rows`` and arrange its blocks accordingly."""
+        assert self.starts is not None
+        draw = self.starts.draw(self.env.blocks_clear_of_gripper(rows))
+        held, stack = draw.kinds == HELD, draw.kinds == STACK
+        self.start_kind[rows] = draw.kinds
+        return self.env.arrange_starts(rows[held], draw.held_blocks[held], rows[stack], draw.orders[stack])
 
     @staticmethod
     def _social_transitions(
@@ -405,9 +430,15 @@ class EpisodeRunner:
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The worlds' physics state (they may carry over between cycles) and which were never reset."""
-        return {"physics": np.array(self.env.batch.state, copy=True), "needs_reset": self._needs_reset.copy()}
+        return {
+            "physics": np.array(self.env.batch.state, copy=True),
+            "needs_reset": self._needs_reset.copy(),
+            "start_kind": self.start_kind.copy(),
+        }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         self.env.batch.state[:] = state["physics"]
         self.env.batch.forward()
         self._needs_reset = np.array(state["needs_reset"], dtype=bool)
+        if "start_kind" in state:  # checkpoints from before training starts had none (all coplanar)
+            self.start_kind = np.array(state["start_kind"], dtype=np.int8)

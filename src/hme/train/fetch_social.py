@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify_codes
 from hme.goals.partner import OTHER_CLASS, SimulatedSocialPartner
 from hme.semantics.configuration import pack_configurations
+from hme.train.fetch_starts import START_NAMES
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -167,6 +168,10 @@ class SocialEpisodes:
             "explore_rollouts": 0,
         }
         self.ended = np.zeros(len(CLASS_NAMES) + 1, dtype=np.int64)
+        self.start_types: tuple[int, ...] = ()
+        """Set by the trainer when training starts are not all coplanar: the start types whose ended
+        episodes are also counted apart (``ended/<start>/<class>``)."""
+        self.ended_by_start = np.zeros((len(START_NAMES), len(CLASS_NAMES) + 1), dtype=np.int64)
 
     # ------------------------------------------------------------------------------ the runner's hooks
     def observe(self, final_configurations: np.ndarray) -> None:
@@ -304,12 +309,18 @@ class SocialEpisodes:
             self.memory.internalize([key], vector)
         return key
 
-    def episodes_ended(self, final_configurations: np.ndarray, stable: np.ndarray) -> None:
-        """Count the episodes that just ended by the class of their final (stable) configuration."""
+    def episodes_ended(
+        self, final_configurations: np.ndarray, stable: np.ndarray, start: np.ndarray | None = None
+    ) -> None:
+        """Count the episodes that just ended by the class of their final (stable) configuration, and by
+        their start type (``start``, aligned; None: all coplanar)."""
         rows = final_configurations[stable]
         if rows.shape[0]:
             ids = classify_codes(pack_configurations(rows, check=False), self.n_blocks).astype(np.int64)
-            self.ended += np.bincount(np.where(ids < 0, len(CLASS_NAMES), ids), minlength=self.ended.size)
+            ids = np.where(ids < 0, len(CLASS_NAMES), ids)
+            self.ended += np.bincount(ids, minlength=self.ended.size)
+            kinds = np.zeros(rows.shape[0], dtype=np.int64) if start is None else start[stable]
+            np.add.at(self.ended_by_start, (kinds, ids), 1)
 
     # --------------------------------------------------------------------------------------- metrics
     def metrics(self) -> dict[str, float]:
@@ -341,6 +352,10 @@ class SocialEpisodes:
                 partner[f"{kind}_{name}"] for kind in ("frontier", "beyond", "consolidation")
             )
         out[f"ended/{OTHER_CLASS}"] = int(self.ended[-1])
+        for kind in self.start_types:
+            for name in (*self.classes, OTHER_CLASS):
+                index = CLASS_NAMES.index(name) if name != OTHER_CLASS else len(CLASS_NAMES)
+                out[f"ended/{START_NAMES[kind]}/{name}"] = int(self.ended_by_start[kind, index])
         return out
 
     # ----------------------------------------------------------------------------------------- state
@@ -352,6 +367,7 @@ class SocialEpisodes:
             "queries": self.queries.state_dict(),
             "counts": dict(self.counts),
             "ended": self.ended.copy(),
+            "ended_by_start": self.ended_by_start.copy(),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -362,6 +378,8 @@ class SocialEpisodes:
         self.queries.load_state_dict(state["queries"])
         self.counts = {key: int(value) for key, value in state["counts"].items()}
         self.ended = np.array(state["ended"], dtype=np.int64)
+        if "ended_by_start" in state:  # older checkpoints had all starts coplanar
+            self.ended_by_start = np.array(state["ended_by_start"], dtype=np.int64)
 
 
 __all__ = [

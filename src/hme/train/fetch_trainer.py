@@ -48,6 +48,7 @@ from hme.train.discoveries import WARMUP, DiscoveryLog
 from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
 from hme.train.fetch_social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
+from hme.train.fetch_starts import COPLANAR, HELD, STACK, START_NAMES, StartSampler, StartsConfig
 from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
 
 
@@ -158,6 +159,11 @@ class FetchTrainerConfig(BaseModel):
         default_factory=GoalSourceConfig,
         description="Goals of non-social episodes: known goals (GANGSTR), ACL-LP or Go-Explore (§4.2).",
     )
+    starts: StartsConfig = Field(
+        default_factory=StartsConfig,
+        description="Training start distribution: coplanar (paper), a block held in the gripper, a "
+        "pre-built stack (DECSTR; departure from the paper, docs/gangstr.md). Evaluation starts coplanar.",
+    )
 
     @field_validator("queries", mode="before")
     @classmethod
@@ -170,6 +176,7 @@ class FetchTrainerConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_windows(self) -> FetchTrainerConfig:
+        self.starts.check_blocks(self.n_blocks)
         if self.learners > self.sac.batch_size:
             raise ValueError(
                 f"trainer.learners={self.learners} cannot share batches of sac.batch_size="
@@ -185,6 +192,10 @@ class FetchTrainerConfig(BaseModel):
                     f"{self.stability_window - 1} steps, but {name} is {steps}"
                 )
         return self
+
+
+START_STREAM = 9
+"""Stream of the training start distribution: ``SeedSequence([run_seed, 9])`` (hme.train.fetch_starts)."""
 
 
 def _rng(seed: int, stream: int) -> np.random.Generator:
@@ -232,6 +243,22 @@ def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
     return agent, competence, ensemble
 
 
+def stratified_rollouts(replay: Any, settings: FetchTrainerConfig) -> Any:
+    """The outcome strata of ``trainer.replay.stratified``: the evaluation class of the configuration each
+    stored rollout ended in, ``other`` (no class) as one more stratum (hme.rl.stratified)."""
+    from hme.goals.evaluation import CLASS_NAMES, classify_codes
+    from hme.rl.stratified import StratifiedRollouts
+    from hme.semantics.configuration import pack_configurations
+
+    n_blocks = settings.n_blocks
+
+    def final_class(final: np.ndarray) -> np.ndarray:
+        ids = classify_codes(pack_configurations(final, check=False), n_blocks).astype(np.int64)
+        return np.where(ids < 0, len(CLASS_NAMES), ids)
+
+    return StratifiedRollouts(replay, final_class, len(CLASS_NAMES) + 1, settings.replay.stratum_power)
+
+
 def build_replica(config: RunConfig) -> Any:
     """The agent alone, on one CPU thread: what a learner process of ``trainer.learners`` builds before it
     loads the main process's state."""
@@ -258,6 +285,7 @@ class FetchTrainer:
         from hme.rl.her import MultiCriteriaRelabeler
         from hme.rl.replay import RolloutReplay
         from hme.semantics.layout import layout
+        from hme.train.fetch_diagnostics import LiftDiagnostics
 
         if context.device == "cpu":
             torch.set_num_threads(1)
@@ -284,6 +312,8 @@ class FetchTrainer:
             s.replay.capacity_transitions, s.rollout_length, obs_dim, dim, ACTION_DIM, achieved_dtype=np.int8
         )
         self.sampler = MultiCriteriaRelabeler(s.n_blocks, s.her.strategy, s.her.k, s.her.reward)
+        self.strata = stratified_rollouts(self.replay, s) if s.replay.stratified else None
+        self.sampler.rollouts = self.strata
         self._probe: Any = None  # the fixed probe batch of q/action_gap, drawn once the replay has data
         self.memory = GoalMemory(dim, np.int8)
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
@@ -300,6 +330,13 @@ class FetchTrainer:
             self._overlap = OverlappedLoop(self, config.seed, ensemble)
         self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
+        self.starts = (
+            StartSampler(s.starts, s.n_blocks, _rng(config.seed, START_STREAM)) if s.starts.enabled else None
+        )
+        shares = {COPLANAR: 1.0 - s.starts.held - s.starts.stack, HELD: s.starts.held, STACK: s.starts.stack}
+        self._start_types = tuple(kind for kind, share in shares.items() if share > 0.0)
+        self.social.start_types = self._start_types if s.starts.enabled else ()
+        self.lift = LiftDiagnostics(s.n_blocks)
         self.runner = EpisodeRunner(
             self.env,
             s.rollout_length,
@@ -307,6 +344,7 @@ class FetchTrainer:
             PlannerSettings(s.planner, s.shortest_ratio, s.shortest_paths, s.max_path_nodes),
             s.reset_between_episodes,
             s.skip_satisfied_goals,
+            self.starts,
         )
         self.evaluator = Evaluator(
             s.n_blocks,
@@ -365,10 +403,13 @@ class FetchTrainer:
             starts, goals, ends = batch.codes()
             stable = batch.stable
             self._cycle_env_steps += batch.action.shape[0] * batch.action.shape[1]
-            if stable.any():
-                self._log_discoveries(batch, ends, stable)
-                self.memory.add_reached(ends[stable], batch.achieved[stable, -1])
-                self.social.observe(batch.achieved[stable, -1])
+            start = np.zeros(len(stable), dtype=np.int8) if batch.start is None else batch.start
+            known = stable if self.settings.starts.goals_from == "all" else stable & (start == COPLANAR)
+            if known.any():
+                self._log_discoveries(batch, ends, known, start)
+                self.memory.add_reached(ends[known], batch.achieved[known, -1])
+                self.social.observe(batch.achieved[known, -1])
+            self.lift.add(batch.obs, batch.achieved, batch.goal, batch.success, start)
             if self.settings.planner == "graph":
                 self.graph.update_from_rollouts(starts, goals, ends, batch.success, stable)
             if staged is None:
@@ -379,9 +420,12 @@ class FetchTrainer:
                 [len(stable), batch.success.sum(), stable.sum(), (starts == goals).sum()]
             )
 
-    def _log_discoveries(self, batch: RolloutBatch, ends: np.ndarray, stable: np.ndarray) -> None:
+    def _log_discoveries(
+        self, batch: RolloutBatch, ends: np.ndarray, stable: np.ndarray, start: np.ndarray
+    ) -> None:
         """Keep a ``discoveries.csv`` row for each configuration ``batch`` reaches stably for the first time
-        (called before the goal memory takes the batch; reads, never draws)."""
+        among the rollouts of ``stable`` (called before the goal memory takes the batch; reads, never
+        draws)."""
         worlds = np.flatnonzero(stable)[self.memory.first_reaches(ends[stable])]
         if not worlds.size:
             return
@@ -390,11 +434,14 @@ class FetchTrainer:
         episode = np.full(len(stable), self.counters["episodes"]) if batch.episode is None else batch.episode
         episodes = episode[worlds]
         env_step = self.counters["env_steps"] + self._cycle_env_steps
-        self.discoveries.record(ends[worlds], episodes, env_step, sources)
+        starts = [START_NAMES[int(kind)] for kind in start[worlds]]
+        self.discoveries.record(ends[worlds], episodes, env_step, sources, starts)
 
     def _merge(self, batch: RolloutBatch) -> None:
         """The replay and the observation normaliser take one batched rollout."""
         self.replay.store(batch.obs, batch.achieved, batch.goal, batch.action)
+        if self.strata is not None:
+            self.strata.observe_store(batch.obs.shape[0])
         self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
 
     def _cycle(self, act: Any) -> int:
@@ -482,6 +529,8 @@ class FetchTrainer:
             **losses,
             **self._action_gap(),
             **self.social.metrics(),
+            **self.lift.take(self._start_types),
+            **({} if self.starts is None else self.starts.metrics()),
         }
         metrics.update(self.profile.take())
         return metrics
@@ -538,6 +587,7 @@ class FetchTrainer:
             "counters": dict(self.counters),
             "social": self.social.state_dict(),
             "probe": None if self._probe is None else self._probe._asdict(),
+            **({} if self.starts is None else {"starts": self.starts.state_dict()}),
             **({} if self._overlap is None else {"overlap": self._overlap.state_dict()}),
         }
 
@@ -547,6 +597,8 @@ class FetchTrainer:
             self._parallel.invalidate()  # the learner processes take the loaded state before updating
         if "replay" in state:
             self.replay.load_state_dict(state["replay"])
+            if self.strata is not None:
+                self.strata.refresh()  # derived from the replay's contents
         self.memory.load_state_dict(state["memory"])
         self.graph.load_state_dict(state["graph"])
         self.runner.load_state_dict(state["worlds"])
@@ -560,6 +612,13 @@ class FetchTrainer:
             self._probe = TransitionBatch(**state["probe"])
         if "social" in state:  # checkpoints of the individual trainer before HME was wired in have none
             self.social.load_state_dict(state["social"])
+        if self.starts is not None:
+            if "starts" not in state:
+                raise ValueError(
+                    "the checkpoint has no training start state, but trainer.starts draws non-coplanar "
+                    "starts: resume it with the starts it was trained with"
+                )
+            self.starts.load_state_dict(state["starts"])
         if self._overlap is not None and "overlap" in state:  # a sequential checkpoint has none
             self._overlap.load_state_dict(state["overlap"])
 

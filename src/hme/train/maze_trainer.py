@@ -91,6 +91,13 @@ class MazeTrainerConfig(BaseModel):
             return {**default.model_dump(), **value}
         return value
 
+    @field_validator("replay")
+    @classmethod
+    def _no_strata(cls, value: ReplayConfig) -> ReplayConfig:
+        if value.stratified:
+            raise ValueError("replay.stratified=true stratifies Fetch configurations; mazes have none")
+        return value
+
 
 class MazeTrainer:
     """The maze learning system; see the module docstring."""

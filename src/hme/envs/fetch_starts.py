@@ -1,0 +1,86 @@
+"""Non-coplanar start states of Fetch Manipulate: a block held in the closed gripper, a pre-built stack.
+
+These arrange worlds that were just reset (blocks resting flat at their sampled positions, the gripper at
+its initial pose) and draw no random numbers: the caller says which block is held and which blocks form a
+stack, in which order (:mod:`hme.train.fetch_starts` draws that). The arrangements rest where physics
+keeps them:
+
+* **held**: the block's centre is put at the grip site, unrotated and at rest, with both fingers closed on
+  its faces (:data:`HELD_FINGER_QPOS`, the opening the fingers settle at when they squeeze a 5 cm block);
+  with the fingers kept closed it stays in the grip (docs/gangstr.md, "Training starts");
+* **stack**: the listed blocks are put on top of the first one, flat, centred, each
+  :data:`STACK_SPACING` above the one below, at rest (the first keeps its sampled table position).
+
+A stack of three or more blocks reaches the height of the fingers, so its base should be away from the
+gripper (:func:`stack_base_clear`); taking it is the caller's choice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hme.envs.fetch_core import WorldArrays
+from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z, SceneIds
+
+HELD_FINGER_QPOS = 0.0244
+"""Finger joint position (m) at which each finger touches a 5 cm block centred in the grip."""
+STACK_SPACING = 2.0 * BLOCK_HALF_SIZE
+"""Vertical distance between the centres of two stacked blocks (a block's side)."""
+GRIPPER_CLEARANCE_XY = 0.10
+"""Horizontal distance from the grip site beyond which a stack of three to five blocks clears the gripper
+(measured: 5.5 cm for three, 9.5 cm for four or five, the worst direction of 16)."""
+
+
+def hold_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
+    """Put block ``blocks[i]`` of world ``rows[i]`` in that world's closed gripper (at rest)."""
+    rows, blocks = np.asarray(rows, dtype=np.int64), np.asarray(blocks, dtype=np.int64)
+    if rows.shape != blocks.shape:
+        raise ValueError(f"rows and blocks must have the same shape, got {rows.shape} and {blocks.shape}")
+    if blocks.size and (blocks.min() < 0 or blocks.max() >= ids.n_blocks):
+        raise ValueError(f"held blocks must be in 0..{ids.n_blocks - 1}, got {blocks.tolist()}")
+    qpos = ids.block_qpos[blocks]  # (n, 7)
+    world.qpos[rows[:, None], qpos[:, :3]] = world.site_xpos[rows, ids.grip_site]
+    world.qpos[rows[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
+    world.qvel[rows[:, None], ids.block_dof[blocks]] = 0.0
+    world.qpos[rows[:, None], ids.finger_qpos[None, :]] = HELD_FINGER_QPOS
+
+
+def stack_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, order: np.ndarray) -> None:
+    """Stack the blocks of ``order[i]`` (base first; -1 pads shorter stacks) in world ``rows[i]``."""
+    rows, order = np.asarray(rows, dtype=np.int64), np.asarray(order, dtype=np.int64)
+    if order.ndim != 2 or order.shape[0] != rows.shape[0] or order.shape[1] > ids.n_blocks:
+        raise ValueError(f"order must have shape ({rows.shape[0]}, <= {ids.n_blocks}), got {order.shape}")
+    base = order[:, 0]
+    if (base < 0).any() or (order >= ids.n_blocks).any():
+        raise ValueError(
+            f"stack orders must list blocks 0..{ids.n_blocks - 1} base first, got {order.tolist()}"
+        )
+    base_xy = world.qpos[rows[:, None], ids.block_qpos[base][:, :2]]  # (n, 2)
+    for level in range(1, order.shape[1]):  # at most N - 1 levels, each vectorised over worlds
+        on = order[:, level] >= 0
+        if not on.any():
+            continue
+        r, blocks = rows[on], order[on, level]
+        qpos = ids.block_qpos[blocks]
+        world.qpos[r[:, None], qpos[:, :2]] = base_xy[on]
+        world.qpos[r, qpos[:, 2]] = BLOCK_REST_Z + level * STACK_SPACING
+        world.qpos[r[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
+        world.qvel[r[:, None], ids.block_dof[blocks]] = 0.0
+
+
+def stack_base_clear(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N) whether each block of worlds ``rows`` rests far enough from the grip site to carry a stack
+    of three or more under the fingers' height."""
+    grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
+    xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
+    return np.linalg.norm(xy - grip, axis=-1) > GRIPPER_CLEARANCE_XY
+
+
+__all__ = [
+    "GRIPPER_CLEARANCE_XY",
+    "HELD_FINGER_QPOS",
+    "STACK_SPACING",
+    "hold_blocks",
+    "stack_base_clear",
+    "stack_blocks",
+]

@@ -1,0 +1,160 @@
+"""The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked.
+
+The paper starts every episode with the blocks resting apart on the table (*coplanar*). A stack is then
+reachable only by grasping and lifting a block first, which a 2-core budget almost never finds by chance
+(docs/gangstr.md, "Training starts"). The same authors' DECSTR made stacking learnable by changing what is
+collected: some training episodes start with a block already held in the closed gripper, some on a
+pre-built stack. ``trainer.starts`` offers those start types, which exclude each other:
+
+* ``held``: probability that a reset world holds one block (uniform) in its closed gripper;
+* ``stack``: probability that it starts on a stack of ``2..max_height`` blocks (base first, on the table;
+  a stack of two with probability ``stack_of_two``, else a height uniform over ``3..max_height``; the
+  blocks uniform among the N, the base of a taller stack among those far enough from the gripper —
+  if none is, the stack is built two high);
+* coplanar otherwise (``1 - held - stack``).
+
+Evaluation always starts coplanar. With ``held = stack = 0`` (the default) nothing is drawn, so every run
+keeps its rows. ``goals_from`` says whether configurations reached in episodes of a non-coplanar start
+become known goals (and stepping stones the partner sees) or only those of coplanar starts.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+COPLANAR, HELD, STACK = 0, 1, 2
+START_NAMES: dict[int, str] = {COPLANAR: "coplanar", HELD: "held", STACK: "stack"}
+"""Start type ids (int8 in the runner and the rollout batches) and their names in metrics and files."""
+
+
+class StartsConfig(BaseModel):
+    """``trainer.starts``: how training episodes start (evaluation always starts coplanar)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    held: float = Field(
+        0.0, ge=0.0, le=1.0, description="Probability of a start with one block in the closed gripper."
+    )
+    stack: float = Field(0.0, ge=0.0, le=1.0, description="Probability of a start on a pre-built stack.")
+    stack_of_two: float = Field(
+        0.7, ge=0.0, le=1.0, description="Share of stacks of two among pre-built stacks (DECSTR: 0.7)."
+    )
+    max_height: int | None = Field(
+        None, ge=2, le=5, description="Tallest pre-built stack (None: every block, N)."
+    )
+    goals_from: Literal["all", "coplanar"] = Field(
+        "all",
+        description="'all': configurations reached from any start become known goals; 'coplanar': only "
+        "those of episodes that started coplanar (and the partner's goals, as the paper).",
+    )
+
+    @model_validator(mode="after")
+    def _check_probabilities(self) -> StartsConfig:
+        if self.held + self.stack > 1.0 + 1e-12:
+            raise ValueError(
+                f"starts.held + starts.stack = {self.held} + {self.stack} = {self.held + self.stack} "
+                "exceeds 1 (the start types exclude each other; coplanar takes the rest)"
+            )
+        return self
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any training start is not coplanar (only then is the start RNG drawn from)."""
+        return self.held > 0.0 or self.stack > 0.0
+
+    def height_limit(self, n_blocks: int) -> int:
+        """The tallest stack built with ``n_blocks`` blocks."""
+        return n_blocks if self.max_height is None else self.max_height
+
+    def check_blocks(self, n_blocks: int) -> None:
+        """Refuse a ``max_height`` above the number of blocks."""
+        if self.max_height is not None and self.max_height > n_blocks:
+            raise ValueError(
+                f"starts.max_height={self.max_height} exceeds n_blocks={n_blocks}: a stack holds at most "
+                "every block"
+            )
+
+
+class StartDraw:
+    """What :meth:`StartSampler.draw` chose for the worlds it was given (aligned with them)."""
+
+    def __init__(self, kinds: np.ndarray, held_blocks: np.ndarray, orders: np.ndarray) -> None:
+        self.kinds = kinds
+        """(n,) int8 start type of each world."""
+        self.held_blocks = held_blocks
+        """(n,) the block each held start holds (-1 elsewhere)."""
+        self.orders = orders
+        """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
+
+
+class StartSampler:
+    """Draws start types, held blocks and stacks from its own generator (checkpointed by the trainer).
+
+    Every call draws the same amount per world whatever comes out (one uniform for the type, N for the
+    held block, one for the height, N for the stack's blocks), so the stream's position depends only on
+    how many worlds were reset.
+    """
+
+    def __init__(self, config: StartsConfig, n_blocks: int, rng: np.random.Generator) -> None:
+        config.check_blocks(n_blocks)
+        self.config = config
+        self.n_blocks = n_blocks
+        self.rng = rng
+        self.counts = np.zeros(len(START_NAMES), dtype=np.int64)
+        self.lowered = 0
+        """Taller stacks built two high because no block was clear of the gripper."""
+
+    def draw(self, clear: np.ndarray) -> StartDraw:
+        """Start types for the worlds whose blocks' clearance from the gripper is ``clear`` ((n, N) bool,
+        :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`)."""
+        n, blocks = clear.shape
+        c = self.config
+        u = self.rng.random(n)
+        held_keys = self.rng.random((n, blocks))
+        height_u = self.rng.random(n)
+        order_keys = self.rng.random((n, blocks))
+        kinds = np.full(n, COPLANAR, dtype=np.int8)
+        kinds[u < c.held + c.stack] = STACK
+        kinds[u < c.held] = HELD
+        held_blocks = np.where(kinds == HELD, held_keys.argmax(axis=1), -1)
+        limit = c.height_limit(blocks)
+        # two high with probability stack_of_two, else uniform over 3..limit (the rest of the same uniform)
+        rescaled = (height_u - c.stack_of_two) / max(1.0 - c.stack_of_two, 1e-12)
+        taller = np.minimum(3 + (rescaled * max(limit - 2, 0)).astype(np.int64), limit)
+        height = np.where((height_u < c.stack_of_two) | (limit == 2), 2, taller)
+        # a taller stack's base is a random block clear of the gripper; none clear: built two high
+        any_clear = clear.any(axis=1)
+        lowered = (kinds == STACK) & (height > 2) & ~any_clear
+        height = np.where(lowered, 2, height)
+        base_keys = np.where(clear & (height[:, None] > 2), 1.0 + order_keys, order_keys)
+        base = base_keys.argmax(axis=1)
+        rest_keys = order_keys.copy()
+        rest_keys[np.arange(n), base] = -1.0  # the base is not drawn again
+        rest = np.argsort(-rest_keys, axis=1, kind="stable")[:, : blocks - 1]
+        orders = np.concatenate([base[:, None], rest], axis=1)
+        orders = np.where(np.arange(blocks)[None] < height[:, None], orders, -1)
+        orders[kinds != STACK] = -1
+        self.counts += np.bincount(kinds, minlength=self.counts.size)
+        self.lowered += int(lowered.sum())
+        return StartDraw(kinds, held_blocks, orders)
+
+    def metrics(self) -> dict[str, float]:
+        """``starts/<type>``: training starts of each type so far (``starts/lowered``: taller stacks built
+        two high)."""
+        out: dict[str, float] = {f"starts/{name}": int(self.counts[i]) for i, name in START_NAMES.items()}
+        out["starts/lowered"] = self.lowered
+        return out
+
+    def state_dict(self) -> dict[str, object]:
+        return {"rng": self.rng.bit_generator.state, "counts": self.counts.copy(), "lowered": self.lowered}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.counts = np.array(state["counts"], dtype=np.int64)
+        self.lowered = int(state["lowered"])  # type: ignore[call-overload]
+
+
+__all__ = ["COPLANAR", "HELD", "STACK", "START_NAMES", "StartDraw", "StartSampler", "StartsConfig"]

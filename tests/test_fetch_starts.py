@@ -1,0 +1,254 @@
+"""Training start distribution (held block, pre-built stack), its options and the lifting diagnostics.
+
+Real MuJoCo worlds: starts are checked for physical consistency (no interpenetration, a held block stays in
+the closed grip, a stack stands), the geometric grasp test against MuJoCo's finger contacts, and the
+trainer's options end to end (validation, resume, evaluation from coplanar starts, the goal memory's
+source, discoveries' ``start`` column).
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from fetch_settings import SMALL_FETCH, comparable_rows
+from hme.envs.fetch_manipulate import FetchManipulateEnv
+from hme.envs.scripted import run_scripted_episode, stack_moves
+from hme.envs.vector import FetchManipulateVectorEnv
+from hme.experiments.config import ConfigError
+from hme.experiments.presets import resolve
+from hme.train.discoveries import read_discoveries
+from hme.train.fetch_diagnostics import block_positions, held_blocks, lifted, tilted
+from hme.train.fetch_starts import COPLANAR, HELD, STACK, StartSampler, StartsConfig
+from hme.train.run_dir import read_metrics
+from hme.train.runner import resume_config, run
+
+
+def _arranged(n_blocks: int, worlds: int, config: StartsConfig, seed: int = 0):
+    env = FetchManipulateVectorEnv(worlds, n_blocks=n_blocks, num_threads=1)
+    env.reset(seed=seed)
+    sampler = StartSampler(config, n_blocks, np.random.default_rng(seed))
+    rows = np.arange(worlds)
+    draw = sampler.draw(env.blocks_clear_of_gripper(rows))
+    held, stack = draw.kinds == HELD, draw.kinds == STACK
+    obs = env.arrange_starts(rows[held], draw.held_blocks[held], rows[stack], draw.orders[stack])
+    return env, draw, obs, sampler
+
+
+def _deepest_penetration(env: FetchManipulateVectorEnv) -> float:
+    """The most negative contact distance (m) over every world (0 without contacts)."""
+    data = mujoco.MjData(env.model)
+    worst = 0.0
+    for k in range(env.num_envs):
+        env.batch.get_data(k, data)
+        mujoco.mj_forward(env.model, data)
+        worst = min([worst, *(float(c.dist) for c in data.contact[: data.ncon])])
+    return worst
+
+
+def _finger_contacts(model: mujoco.MjModel, data: mujoco.MjData, n_blocks: int) -> np.ndarray:
+    """(N,) whether each block touches both finger geoms (MuJoCo's contacts)."""
+    bodies = {
+        name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        for name in ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+    }
+    blocks = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object{i}") for i in range(n_blocks)]
+    touching = np.zeros((n_blocks, 2), dtype=bool)
+    for contact in data.contact[: data.ncon]:
+        pair = {int(model.geom_bodyid[contact.geom1]), int(model.geom_bodyid[contact.geom2])}
+        for i, block in enumerate(blocks):
+            for j, finger in enumerate(bodies.values()):
+                if pair == {block, finger} and contact.dist < 1e-3:
+                    touching[i, j] = True
+    return touching.all(axis=1)
+
+
+@pytest.mark.parametrize("n_blocks", [2, 3, 5])
+def test_held_starts_stay_in_the_closed_grip(n_blocks: int) -> None:
+    env, draw, obs, _ = _arranged(n_blocks, 24, StartsConfig(held=1.0))
+    assert (draw.kinds == HELD).all() and set(draw.held_blocks.tolist()) == set(range(n_blocks))
+    assert _deepest_penetration(env) > -1e-3
+    held = draw.held_blocks
+    rows = np.arange(env.num_envs)
+    closed = np.zeros((env.num_envs, 4))
+    closed[:, 3] = -1.0
+    for _ in range(10):
+        obs, *_ = env.step(closed)
+        grip = obs["observation"][:, :3]
+        block = obs["observation"][rows[:, None], 10 + 15 * held[:, None] + np.arange(3)]
+        assert np.linalg.norm(block - grip, axis=1).max() < 0.01
+        assert (obs["achieved_goal"][rows, env.layout.on_table_index(0) + held] == -1).all()
+    assert held_blocks(obs["observation"], n_blocks)[rows, held].all()
+    assert _deepest_penetration(env) > -1e-3
+
+
+@pytest.mark.parametrize("n_blocks", [2, 3, 5])
+def test_stack_starts_stand_and_follow_the_height_shares(n_blocks: int) -> None:
+    config = StartsConfig(stack=1.0, stack_of_two=0.5)
+    env, draw, obs, sampler = _arranged(n_blocks, 64, config, seed=1)
+    heights = (draw.orders >= 0).sum(axis=1)
+    assert (draw.kinds == STACK).all() and heights.min() >= 2 and heights.max() <= n_blocks
+    for row, height in zip(draw.orders, heights, strict=True):
+        assert len(set(row[:height].tolist())) == height and (row[height:] == -1).all()
+    if n_blocks == 2:
+        assert (heights == 2).all()
+    else:  # half two high (binomial, 64 draws: +-4 sd is 0.25), the rest spread over 3..N
+        assert abs((heights == 2).mean() - 0.5) < 0.25 and (heights == n_blocks).any()
+    assert sampler.metrics()["starts/stack"] == 64
+    assert _deepest_penetration(env) > -1e-3
+    first = obs["achieved_goal"].copy()
+    lay = env.layout
+    for k, (row, height) in enumerate(zip(draw.orders, heights, strict=True)):
+        for lower, upper in itertools.pairwise(row[:height]):
+            assert first[k, lay.above_index(int(upper), int(lower))] == 1
+        assert first[k, lay.on_table_index(int(row[0]))] == 1
+    still = np.zeros((env.num_envs, 4))
+    for _ in range(10):
+        obs, *_ = env.step(still)
+    assert (obs["achieved_goal"] == first).all()  # every stack still stands
+
+
+def test_the_start_types_follow_their_probabilities_and_draw_a_fixed_amount() -> None:
+    config = StartsConfig(held=0.3, stack=0.2)
+    sampler = StartSampler(config, 3, np.random.default_rng(5))
+    kinds = sampler.draw(np.ones((4000, 3), dtype=bool)).kinds
+    shares = np.bincount(kinds, minlength=3) / kinds.size
+    assert np.allclose(shares, [0.5, 0.3, 0.2], atol=0.03)  # +-4 sd of 4000 draws
+    one = StartSampler(config, 3, np.random.default_rng(5))
+    other = StartSampler(StartsConfig(held=0.9, stack=0.1), 3, np.random.default_rng(5))
+    one.draw(np.ones((7, 3), dtype=bool))
+    other.draw(np.zeros((7, 3), dtype=bool))
+    assert one.rng.bit_generator.state == other.rng.bit_generator.state  # same draws, other outcomes
+
+
+def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
+    sampler = StartSampler(StartsConfig(stack=1.0, stack_of_two=0.0), 3, np.random.default_rng(0))
+    draw = sampler.draw(np.zeros((20, 3), dtype=bool))  # no block clear of the gripper
+    assert ((draw.orders >= 0).sum(axis=1) == 2).all() and sampler.metrics()["starts/lowered"] == 20
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["trainer.starts.held=0.7", "trainer.starts.stack=0.5"], r"0\.7 \+ 0\.5 = 1\.2 exceeds 1"),
+        (["trainer.starts.held=-0.1"], r"held"),
+        (["trainer.starts.stack=1.5"], r"stack"),
+        (["trainer.starts.max_height=3"], r"max_height=3 exceeds n_blocks=2"),
+        (["trainer.starts.goals_from=held"], r"goals_from"),
+    ],
+)
+def test_bad_start_options_are_refused_naming_the_value(option: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        resolve("individual", "tiny", option)
+
+
+@pytest.mark.parametrize(("seed", "order"), [(4, [1, 0]), (5, [0, 1])])
+def test_the_grasp_test_agrees_with_finger_contacts_along_a_scripted_stack(
+    seed: int, order: list[int]
+) -> None:
+    """Measured: 98-99 % of the steps of such episodes agree, and 98-100 % of those with a block raised."""
+    env = FetchManipulateEnv(n_blocks=2)
+    observations, truth = [], []
+
+    def record(e: FetchManipulateEnv) -> None:
+        observations.append(e._observation()["observation"])
+        truth.append(_finger_contacts(e.model, e.data, 2))
+
+    episode = run_scripted_episode(env, stack_moves(order), seed=seed, on_step=record)
+    assert episode.built
+    observations_array, truth_array = np.array(observations), np.array(truth)
+    judged = held_blocks(observations_array, 2)
+    assert truth_array[:, order[1]].sum() >= 20  # the expert carried the top block for a while
+    raised = block_positions(observations_array, 2)[..., 2] >= 0.445
+    assert (judged == truth_array).mean() >= 0.95 and (judged[raised] == truth_array[raised]).mean() >= 0.95
+    assert lifted(observations_array[None], 2)[0]
+    resting = observations_array[:1]  # the reset: blocks on the table, nothing held
+    assert not held_blocks(resting, 2).any() and not lifted(resting[None], 2)[0]
+
+
+def test_a_block_tilted_on_the_table_counts_as_a_flip_and_a_flat_one_does_not() -> None:
+    env = FetchManipulateVectorEnv(2, n_blocks=2, num_threads=1)
+    obs, _ = env.reset(seed=0)
+    flat = (obs["observation"][:, None], obs["achieved_goal"][:, None])
+    assert not tilted(*flat, 2).any()
+    world, ids = env._world, env._ids
+    angle = np.deg2rad(30.0)
+    world.qpos[0, ids.block_qpos[0, 3:]] = [np.cos(angle / 2), np.sin(angle / 2), 0.0, 0.0]
+    world.qpos[0, ids.block_qpos[0, 2]] += 0.01  # resting on an edge
+    env.batch.forward()
+    obs = env.set_goals(env.goals)
+    assert obs["achieved_goal"][0, env.layout.on_table_index(0)] == -1
+    assert tilted(obs["observation"][:, None], obs["achieved_goal"][:, None], 2).tolist() == [True, False]
+
+
+def _starts_config(epochs: int, *extra: str):
+    starts = (
+        "trainer.starts.held=0.4",
+        "trainer.starts.stack=0.3",
+        "trainer.her.strategy=future",
+        "trainer.replay.stratified=true",
+    )
+    return resolve("individual", "tiny", [*SMALL_FETCH, *starts, *extra], seed=2, epochs=epochs)
+
+
+def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) -> None:
+    """The start RNG and the replay's strata survive a checkpoint: 2 epochs == 1 + resume + 1."""
+    whole = run(_starts_config(2), tmp_path / "whole", progress=False)
+    split = tmp_path / "split"
+    run(_starts_config(1), split, progress=False)
+    run(resume_config(split, epochs=2), split, resume=True, progress=False)
+    rows = read_metrics(whole.paths.metrics)
+    assert comparable_rows(read_metrics(split / "metrics.csv")) == comparable_rows(rows)
+    assert (split / "discoveries.csv").read_text() == (whole.paths.root / "discoveries.csv").read_text()
+    last = rows[-1]
+    assert last["starts/held"] > 0 and last["starts/stack"] > 0 and last["starts/coplanar"] > 0
+    ended = {
+        name: sum(last[f"ended/{start}/{name}"] for start in ("coplanar", "held", "stack"))
+        for name in ("C1", "S2", "other")
+    }
+    assert ended == {name: last[f"ended/{name}"] for name in ended}
+    for column in ("lift_rate/held", "lift_rate/coplanar", "tilt_rate/stack", "train_rollouts/held/S2"):
+        assert column in last
+    starts = {d.start for d in read_discoveries(whole.paths.root)}
+    assert starts <= {"coplanar", "held", "stack"} and starts - {"coplanar"}
+
+
+def test_evaluation_starts_coplanar_whatever_the_training_starts(tmp_path: Path) -> None:
+    """Epoch 0 (evaluation before training) is the same with and without non-coplanar training starts."""
+    plain = run(resolve("individual", "tiny", SMALL_FETCH, seed=2, epochs=0), tmp_path / "a", progress=False)
+    held = run(
+        _starts_config(0, "trainer.starts.held=1.0", "trainer.starts.stack=0"), tmp_path / "b", progress=False
+    )
+    a, b = read_metrics(plain.paths.metrics), read_metrics(held.paths.metrics)
+    assert comparable_rows(a) == comparable_rows(b) and a[0]["epoch"] == 0
+
+
+def test_coplanar_only_goal_memory_ignores_what_other_starts_reach(tmp_path: Path) -> None:
+    options = ("trainer.starts.held=1.0", "trainer.starts.stack=0", "trainer.starts.goals_from=coplanar")
+    result = run(_starts_config(1, *options), tmp_path / "run", progress=False)
+    last = read_metrics(result.paths.metrics)[-1]
+    assert last["starts/held"] > 0 and last["starts/coplanar"] == 0
+    assert last["known_goals"] == 0 and read_discoveries(result.paths.root) == []
+    every = run(_starts_config(1, *options[:2]), tmp_path / "every", progress=False)
+    assert read_metrics(every.paths.metrics)[-1]["known_goals"] > 0
+    assert {d.start for d in read_discoveries(every.paths.root)} == {"held"}
+
+
+def test_discoveries_written_before_the_start_column_still_read(tmp_path: Path) -> None:
+    path = tmp_path / "discoveries.csv"
+    path.write_text("epoch,episode,env_step,configuration,class,source\n1,3,80,25,S2,warmup\n")
+    (row,) = read_discoveries(path)
+    assert row.start == "coplanar" and row.label == "S2" and row.env_step == 80
+
+
+def test_default_runs_draw_no_start_and_count_everything_coplanar(tmp_path: Path) -> None:
+    result = run(resolve("individual", "tiny", SMALL_FETCH, seed=2, epochs=1), tmp_path / "r", progress=False)
+    last = read_metrics(result.paths.metrics)[-1]
+    assert "starts/held" not in last and "ended/coplanar/S2" not in last
+    assert "lift_rate/coplanar" in last and "lift_rate/held" not in last
+    assert {d.start for d in read_discoveries(result.paths.root)} <= {"coplanar"}
+    assert COPLANAR == 0
