@@ -66,6 +66,14 @@ def train(
     force: Annotated[
         bool, typer.Option("--force", help="Resume even if the config differs from the stored one.")
     ] = False,
+    init_from: Annotated[
+        Path | None,
+        typer.Option(
+            "--init-from",
+            help="Start a new run from the networks and normaliser of the run in DIR (same network widths, "
+            "any number of blocks: a curriculum step); DIR's env steps count in this run's budget.",
+        ),
+    ] = None,
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show the progress line.")
     ] = True,
@@ -98,6 +106,12 @@ def train(
     console = Console(stderr=True)
 
     overrides = [*(set_ or []), *_partner_overrides(partner, port, host)]
+    if init_from is not None:
+        if resume is not None:
+            raise typer.BadParameter(
+                f"--init-from {init_from} starts a new run; it cannot be combined with --resume {resume}"
+            )
+        overrides.append(f"init_from={init_from.resolve()}")
 
     def action() -> Any:
         if resume is not None:

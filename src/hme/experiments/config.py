@@ -60,6 +60,12 @@ class RunConfig(BaseModel):
         10, ge=0, description="Keep checkpoints/epoch_<k>.pt every this many epochs (0: only latest.pt)."
     )
     eval_at_start: bool = Field(True, description="Evaluate once before training (the epoch-0 row).")
+    init_from: str | None = Field(
+        None,
+        description="Run directory whose latest checkpoint's networks and normaliser start this run "
+        "(`hme train --init-from DIR`, a block-count curriculum: hme.train.init_from); its env steps "
+        "count in this run's budget.",
+    )
     partner: PartnerConfig = Field(
         default_factory=PartnerConfig, description="Who answers the agent's queries: simulated or human."
     )

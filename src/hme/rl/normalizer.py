@@ -133,3 +133,30 @@ class RunningNormalizer:
         self._mean = np.array(state["mean"], dtype=np.float64)
         self._m2 = np.array(state["m2"], dtype=np.float64)
         self._refresh()
+
+
+def map_object_statistics(
+    state: dict[str, Any], head: int, object_dim: int, n_source: int, n_target: int
+) -> dict[str, Any]:
+    """A normaliser state of ``head + object_dim * n_source`` features mapped to ``n_target`` objects.
+
+    The ``head`` features keep their statistics; every target object gets the statistics of the source's
+    objects pooled (their mean, and the spread of all their values about it), since objects are
+    exchangeable. Counts stay the source's (each object was seen once per vector)."""
+    expected = head + object_dim * n_source
+    if int(state["size"]) != expected:
+        raise ValueError(f"normaliser state has size {state['size']}, {n_source} objects need {expected}")
+    count = int(state["count"])
+    mean = np.asarray(state["mean"], dtype=np.float64)
+    m2 = np.asarray(state["m2"], dtype=np.float64)
+    object_mean = mean[head:].reshape(n_source, object_dim)
+    object_m2 = m2[head:].reshape(n_source, object_dim)
+    pooled_mean = object_mean.mean(axis=0)
+    # all n_source * count values about the pooled mean, shared back out as n_source equal parts
+    pooled_m2 = (object_m2.sum(axis=0) + count * ((object_mean - pooled_mean) ** 2).sum(axis=0)) / n_source
+    return {
+        **state,
+        "size": head + object_dim * n_target,
+        "mean": np.concatenate([mean[:head], np.tile(pooled_mean, n_target)]),
+        "m2": np.concatenate([m2[:head], np.tile(pooled_m2, n_target)]),
+    }

@@ -572,6 +572,52 @@ class FetchTrainer:
         metrics["profile/evaluation"] = time.perf_counter() - started
         return metrics
 
+    # ------------------------------------------------------------------------------- curriculum
+    @staticmethod
+    def check_init_source(source: RunConfig, config: RunConfig) -> None:
+        """Refuse a source run whose networks cannot drive this run's (``hme train --init-from``)."""
+        ours: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
+        theirs: FetchTrainerConfig = source.trainer  # type: ignore[assignment]
+        if theirs.network != ours.network:
+            raise ValueError(
+                f"the networks differ: the source has trainer.network {theirs.network.model_dump()}, "
+                f"this run {ours.network.model_dump()} (train the source with this run's widths, e.g. --set "
+                f"trainer.network.hidden={ours.network.hidden})"
+            )
+        if theirs.network.kind == "flat" and theirs.n_blocks != ours.n_blocks:
+            raise ValueError(
+                f"a 'flat' network's inputs depend on the blocks: the source has n_blocks={theirs.n_blocks}, "
+                f"this run {ours.n_blocks}"
+            )
+
+    def init_from(self, source: Any) -> dict[str, float]:
+        """Take the networks (actor, twin critic and its target), the entropy coefficient and the
+        observation normaliser of ``source`` (:class:`hme.train.init_from.InitSource`), the normaliser mapped
+        per object (:func:`hme.rl.normalizer.map_object_statistics`); returns the counters this run starts
+        from (the source's env steps)."""
+        import torch
+
+        from hme.envs.fetch_core import BLOCK_DIM, BODY_DIM
+        from hme.rl.normalizer import map_object_statistics
+
+        agent_state = source.trainer_state["agent"]
+        agent = self.agent
+        for name in ("actor", "critic", "critic_target"):
+            getattr(agent, name).load_state_dict(agent_state[name])
+        with torch.no_grad():
+            agent.log_alpha.copy_(agent_state["log_alpha"])
+        theirs: FetchTrainerConfig = source.config.trainer
+        agent.obs_normalizer.load_state_dict(
+            map_object_statistics(
+                agent_state["obs_normalizer"], BODY_DIM, BLOCK_DIM, theirs.n_blocks, self.settings.n_blocks
+            )
+        )
+        if self._parallel is not None:
+            self._parallel.invalidate()
+        env_steps = int(source.trainer_state["counters"]["env_steps"])
+        self.counters["env_steps"] = env_steps
+        return {"env_steps": env_steps}
+
     # -------------------------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -30,6 +30,7 @@ from hme.experiments.config import (
     to_json_dict,
 )
 from hme.human.config import human_partner_problem
+from hme.train.init_from import InitSource, load_init_source
 from hme.train.run_dir import (
     CheckpointError,
     MetricsFile,
@@ -183,6 +184,7 @@ def run(
         from rich.console import Console
 
         console = Console(stderr=True)
+    source = None if resume else load_init_source(config)  # checked before anything is written
     if resume:
         changes = _prepare_resume(paths, config, force)
     else:
@@ -191,7 +193,7 @@ def run(
     with run_logging(paths, console) as logger:
         if changes:
             logger.warning("resuming with a changed config (--force): %s", "; ".join(changes))
-        return _run_logged(config, paths, resume, logger, progress, console)
+        return _run_logged(config, paths, resume, logger, progress, console, source)
 
 
 def _prepare_fresh(paths: RunPaths, config: RunConfig) -> None:
@@ -227,6 +229,7 @@ def _run_logged(
     logger: logging.Logger,
     progress: bool,
     console: Console | None,
+    source: InitSource | None = None,
 ) -> RunResult:
     from torch.utils.tensorboard import SummaryWriter
 
@@ -234,6 +237,8 @@ def _run_logged(
     metrics = MetricsFile(paths.metrics)
     checkpoint = _latest_for_resume(paths, metrics) if resume else None
     start_epoch = -1 if checkpoint is None else int(checkpoint["epoch"])
+    if checkpoint is None and source is None:  # a resumed run killed before its first checkpoint
+        source = load_init_source(config)
     if checkpoint is not None and start_epoch > config.epochs:
         raise ConfigError(
             f"{paths.root} has already done {start_epoch} epochs, more than the requested {config.epochs}"
@@ -259,6 +264,9 @@ def _run_logged(
             logger.info(
                 "starting %s (scale %s, seed %d) in %s", config.preset, config.scale, config.seed, paths.root
             )
+            if source is not None:
+                loop.counters.update(trainer.init_from(source))  # type: ignore[attr-defined]
+                logger.info("initialised from %s (epoch %d)", source.root, source.epoch)
             loop.start()
         else:
             logger.info("resuming %s from epoch %d in %s", config.preset, start_epoch, paths.root)

@@ -1,0 +1,102 @@
+"""``hme train --init-from DIR``: a new run starts from another run's networks and normaliser (curriculum)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fetch_settings import SMALL_FETCH, comparable_rows
+from hme.experiments.config import ConfigError
+from hme.experiments.presets import resolve
+from hme.rl.normalizer import RunningNormalizer, map_object_statistics
+from hme.train.run_dir import load_checkpoint, read_metrics
+from hme.train.runner import resume_config, run
+
+
+def _source(tmp_path: Path) -> Path:
+    out = tmp_path / "source"
+    run(resolve("individual", "tiny", SMALL_FETCH, seed=1, epochs=1), out, progress=False)
+    return out
+
+
+def _target(source: Path, epochs: int, *extra: str):
+    options = [*SMALL_FETCH, "trainer.n_blocks=3", f"init_from={source}", *extra]
+    return resolve("individual", "tiny", options, seed=2, epochs=epochs)
+
+
+def test_a_three_block_run_starts_from_a_two_block_run(tmp_path: Path) -> None:
+    source = _source(tmp_path)
+    source_state = load_checkpoint(source / "checkpoints" / "latest.pt")["trainer"]
+    start = run(_target(source, 0), tmp_path / "start", progress=False)
+    first = load_checkpoint(start.paths.latest)["trainer"]["agent"]
+    for name in ("actor", "critic", "critic_target"):
+        for key, value in source_state["agent"][name].items():
+            assert torch.equal(first[name][key], value), (name, key)
+    normalizer = first["obs_normalizer"]
+    assert normalizer["size"] == 10 + 15 * 3
+    assert np.array_equal(normalizer["mean"][:10], source_state["agent"]["obs_normalizer"]["mean"][:10])
+    row = read_metrics(start.paths.metrics)[0]
+    assert row["env_steps"] == source_state["counters"]["env_steps"] > 0  # the source's steps count
+    # the run goes on from there, and resumes from its own checkpoints
+    whole = run(_target(source, 2), tmp_path / "whole", progress=False)
+    split = tmp_path / "split"
+    run(_target(source, 1), split, progress=False)
+    run(resume_config(split, epochs=2), split, resume=True, progress=False)
+    rows = read_metrics(whole.paths.metrics)
+    assert comparable_rows(read_metrics(split / "metrics.csv")) == comparable_rows(rows)
+    assert rows[-1]["env_steps"] > row["env_steps"]
+
+
+def test_incompatible_sources_are_refused_before_anything_is_written(tmp_path: Path) -> None:
+    source = _source(tmp_path)
+    out = tmp_path / "refused"
+    with pytest.raises(ConfigError, match=r"'hidden': 16.*this run .*'hidden': 32"):
+        run(_target(source, 1, "trainer.network.hidden=32"), out, progress=False)
+    assert not out.exists()
+    with pytest.raises(ConfigError, match="not a run directory"):
+        run(_target(tmp_path / "nowhere", 1), out, progress=False)
+    (source / "checkpoints" / "latest.pt").unlink()
+    with pytest.raises(ConfigError, match="has no checkpoint"):
+        run(_target(source, 1), out, progress=False)
+    with pytest.raises(ConfigError, match="source is a 'fetch' run, this run is 'maze'"):
+        run(resolve("maze-four-rooms-p0", "tiny", [f"init_from={source}"], epochs=1), out, progress=False)
+    assert not out.exists()
+
+
+def test_the_cli_refuses_init_from_with_resume(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from hme.cli import main; main()",
+            "train",
+            "--resume",
+            str(tmp_path),
+            "--init-from",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode == 2 and "cannot be combined with --resume" in result.stderr
+
+
+def test_object_statistics_are_pooled_over_objects() -> None:
+    rng = np.random.default_rng(0)
+    data = rng.normal(size=(500, 4 + 3 * 2)) * np.arange(1, 11) + np.arange(10)
+    source = RunningNormalizer(10)
+    source.update(data)
+    mapped = RunningNormalizer(4 + 3 * 5)
+    mapped.load_state_dict(map_object_statistics(source.state_dict(), 4, 3, 2, 5))
+    objects = data[:, 4:].reshape(500 * 2, 3)  # every object's values together
+    assert np.allclose(mapped.mean[:4], data[:, :4].mean(axis=0), rtol=1e-5)
+    assert np.allclose(mapped.mean[4:].reshape(5, 3), objects.mean(axis=0), rtol=1e-5)
+    assert np.allclose(mapped.std[4:].reshape(5, 3), objects.std(axis=0), rtol=1e-4)
+    with pytest.raises(ValueError, match="3 objects need 13"):
+        map_object_statistics(source.state_dict(), 4, 3, 3, 5)
