@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify_codes
 from hme.goals.partner import OTHER_CLASS, SimulatedSocialPartner
+from hme.seeding import FetchStream, stream_rng
 from hme.semantics.configuration import pack_configurations
 from hme.train.fetch_starts import START_NAMES
 
@@ -149,10 +150,10 @@ class SocialEpisodes:
         self.goals = goals or GoalSourceConfig()
         self.queries = queries
         self.memory = memory
-        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 5]))
+        self.rng = stream_rng(seed, FetchStream.SOCIAL)
         self.partner = SimulatedSocialPartner(
             load_goal_space(config.goal_space, n_blocks),
-            np.random.default_rng(np.random.SeedSequence([seed, 6])),
+            stream_rng(seed, FetchStream.PARTNER),
             frontier=config.frontier,
         )
         self.allowed = False

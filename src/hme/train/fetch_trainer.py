@@ -44,6 +44,7 @@ from hme.agent.learning_progress import ActiveQueryConfig
 from hme.experiments.config import RunConfig
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.her import goal_statistics
+from hme.seeding import FetchStream, stream_rng
 from hme.train.discoveries import WARMUP, DiscoveryLog
 from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
@@ -194,12 +195,6 @@ class FetchTrainerConfig(BaseModel):
         return self
 
 
-START_STREAM = 9
-"""Stream of the training start distribution: ``SeedSequence([run_seed, 9])`` (hme.train.fetch_starts)."""
-
-
-def _rng(seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, stream]))
 
 
 def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
@@ -300,9 +295,9 @@ class FetchTrainer:
         self.seed = config.seed
         dim = layout(s.n_blocks).dim
         obs_dim = observation_dim(s.n_blocks)
-        self.collect_rng = _rng(config.seed, 1)
-        self.her_rng = _rng(config.seed, 2)  # stream 3: evaluations (hme.train.trainer.evaluation_rng)
-        self.action_rng = _rng(config.seed, 4)
+        self.collect_rng = stream_rng(config.seed, FetchStream.COLLECT)
+        self.her_rng = stream_rng(config.seed, FetchStream.HER)
+        self.action_rng = stream_rng(config.seed, FetchStream.RANDOM_ACTIONS)
         self.queries = QueryProbability(s.queries)
         self.agent, self.competence, ensemble = build_agent(config, context.device)
         self._build_replica = partial(build_replica, config)
@@ -331,7 +326,9 @@ class FetchTrainer:
         self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
         self.starts = (
-            StartSampler(s.starts, s.n_blocks, _rng(config.seed, START_STREAM)) if s.starts.enabled else None
+            StartSampler(s.starts, s.n_blocks, stream_rng(config.seed, FetchStream.STARTS))
+            if s.starts.enabled
+            else None
         )
         shares = {COPLANAR: 1.0 - s.starts.held - s.starts.stack, HELD: s.starts.held, STACK: s.starts.stack}
         self._start_types = tuple(kind for kind, share in shares.items() if share > 0.0)
@@ -544,7 +541,8 @@ class FetchTrainer:
         if self._probe is None:
             if self.replay.size == 0:
                 return {}
-            self._probe = self.sampler.sample(self.replay, self.PROBE_SIZE, _rng(self.seed, 5))
+            probe_rng = stream_rng(self.seed, FetchStream.ACTION_GAP_PROBE)
+            self._probe = self.sampler.sample(self.replay, self.PROBE_SIZE, probe_rng)
         return self.agent.action_gap(self._probe, seed=self.seed)
 
     # -------------------------------------------------------------------------------- evaluation

@@ -116,6 +116,7 @@ class MazeTrainer:
         from hme.rl.normalizer import RunningNormalizer
         from hme.rl.replay import RolloutReplay
         from hme.rl.sac import SACAgent
+        from hme.seeding import MazeStream, maze_streams
         from hme.train.maze_episodes import ChainScheduler, PlannerOptions
 
         self.config: MazeTrainerConfig = config.trainer
@@ -123,13 +124,12 @@ class MazeTrainer:
         c = self.config
         torch.set_num_threads(1)
         self.seed = int(config.seed)
-        seeds = np.random.SeedSequence(self.seed).spawn(6)
-        self.rng = np.random.default_rng(seeds[0])  # chain modes, goals, planner draws
-        self.her_rng = np.random.default_rng(seeds[1])  # replay sampling
-        # seeds[2] is unused: evaluations draw from hme.train.trainer.evaluation_rng (run seed, epoch)
-        partner_rng = np.random.default_rng(seeds[3])
-        self.env_rng = np.random.default_rng(seeds[4])  # training env re-seeding per epoch
-        torch_seeds = seeds[5].generate_state(2)
+        seeds = maze_streams(self.seed)  # hme.seeding.MazeStream names them
+        self.rng = np.random.default_rng(seeds[MazeStream.EPISODES])
+        self.her_rng = np.random.default_rng(seeds[MazeStream.HER])
+        partner_rng = np.random.default_rng(seeds[MazeStream.PARTNER])
+        self.env_rng = np.random.default_rng(seeds[MazeStream.ENV])
+        torch_seeds = seeds[MazeStream.NETWORKS].generate_state(2)
         self.env = PointMazeVectorEnv(
             c.chains, c.maze, turn_scale=c.turn_scale, success_distance=c.train_success_distance
         )

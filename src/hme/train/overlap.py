@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from hme.seeding import FetchStream, stream_state
 from hme.train.fetch_episodes import Profile, RolloutBatch
 
 if TYPE_CHECKING:
@@ -41,8 +42,6 @@ if TYPE_CHECKING:
     from hme.rl.sac import SACAgent
     from hme.train.fetch_trainer import FetchTrainer
 
-SNAPSHOT_STREAM = 8
-"""Stream of the collector's action noise: ``SeedSequence([run_seed, 8])`` seeds its torch generator."""
 
 
 class PolicySnapshot:
@@ -61,7 +60,7 @@ class PolicySnapshot:
         self._sources = (agent.actor, *modules)
         self.modules = tuple(copy.deepcopy(module).requires_grad_(False) for module in modules)
         self._targets = (self.actor, *self.modules)
-        state = np.random.SeedSequence([seed, SNAPSHOT_STREAM]).generate_state(2, dtype=np.uint32)
+        state = stream_state(seed, FetchStream.SNAPSHOT)  # the collector's action noise
         self.generator = torch.Generator(device=self.device).manual_seed(int(state[0]) << 32 | int(state[1]))
 
     @torch.no_grad()

@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from hme.experiments.plugins import import_if_present, load_plugins
+from hme.seeding import FetchStream
 
 if TYPE_CHECKING:
     from torch.utils.tensorboard import SummaryWriter
@@ -61,7 +62,7 @@ PROFILE_PREFIX = "profile/"
 EVAL_CONTEXT_OPTIONS: tuple[str, ...] = ("epoch", "seed")
 
 #: Stream number of evaluation RNGs in ``SeedSequence([run_seed, EVAL_STREAM, epoch, ...])``.
-EVAL_STREAM = 3
+EVAL_STREAM = int(FetchStream.EVALUATION)
 
 
 def evaluation_rng(
