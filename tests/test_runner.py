@@ -133,6 +133,44 @@ def test_corrupt_or_missing_checkpoints_give_clear_errors(tmp_path: Path) -> Non
         check_free_disk(tmp_path, needed=1 << 60)
 
 
+def snapshot(directory: Path) -> dict[str, bytes]:
+    """Every file under ``directory`` with its bytes."""
+    return {
+        path.relative_to(directory).as_posix(): path.read_bytes()
+        for path in sorted(directory.rglob("*"))
+        if path.is_file()
+    }
+
+
+def test_a_refused_resume_writes_nothing(tmp_path: Path) -> None:
+    import hme.cli.train_commands  # noqa: F401  (registers the commands)
+    from hme.cli.app import app
+
+    run_dir = tmp_path / "run"
+    run(resolve("counter-bandit", "tiny", epochs=3), run_dir, progress=False)
+    paths, cli = RunPaths(run_dir), CliRunner()
+    before = snapshot(run_dir)
+    resume = ["train", "--resume", str(run_dir), "--no-progress"]
+    fewer = cli.invoke(app, [*resume, "--epochs", "2"])
+    assert fewer.exit_code == 2, fewer.output
+    assert "it has already done 3 epochs; give --epochs 3 or more" in fewer.output
+    assert snapshot(run_dir) == before  # config.json (epochs 3), log, metrics, checkpoints: all untouched
+    good = paths.latest.read_bytes()
+    paths.latest.write_bytes(good[: len(good) // 2])
+    corrupted = snapshot(run_dir)
+    corrupt = cli.invoke(app, [*resume, "--epochs", "5"])
+    assert corrupt.exit_code == 1 and "latest.pt is corrupt" in corrupt.output
+    assert snapshot(run_dir) == corrupted
+    paths.latest.write_bytes(good)
+    assert snapshot(run_dir) == before
+    plain = cli.invoke(app, resume)  # the stored budget is still the run's own: nothing left to do
+    assert plain.exit_code == 0, plain.output
+    assert "finished at epoch 3" in plain.stdout
+    assert "nothing to do: 3 of 3 epochs done; pass --epochs N (more than 3)" in paths.log.read_text()
+    extended = cli.invoke(app, [*resume, "--epochs", "4"])
+    assert extended.exit_code == 0 and len(rows(run_dir)) == 5
+
+
 def test_run_killed_before_its_first_checkpoint_restarts(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     config = resolve("counter-bandit", "tiny", epochs=2)

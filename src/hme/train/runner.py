@@ -171,6 +171,7 @@ def run(
         resume: continue the run in ``out_dir`` from its latest checkpoint (or extend it to
             ``config.epochs``). ``config`` must equal the stored one except ``epochs``, unless ``force``.
         force: resume even though the config differs (the new config replaces ``config.json``).
+            A refused resume (changed config, corrupt checkpoint, fewer epochs than done) writes nothing.
         progress: show a rich progress line.
         console: the rich console for log lines and the progress line (default: a new stderr console
             when ``progress`` is on; without progress and console, the log goes only to ``log.txt``).
@@ -184,16 +185,17 @@ def run(
         from rich.console import Console
 
         console = Console(stderr=True)
-    source = None if resume else load_init_source(config)  # checked before anything is written
+    # every check (config, checkpoint, budget, --init-from source) passes before anything is written
     if resume:
-        changes = _prepare_resume(paths, config, force)
+        plan = _check_resume(paths, config, force)
+        _write_resumed_config(paths, config, plan)
     else:
+        plan = _RunStart(None, load_init_source(config), [])
         _prepare_fresh(paths, config)
-        changes = []
     with run_logging(paths, console) as logger:
-        if changes:
-            logger.warning("resuming with a changed config (--force): %s", "; ".join(changes))
-        return _run_logged(config, paths, resume, logger, progress, console, source)
+        if plan.changes:
+            logger.warning("resuming with a changed config (--force): %s", "; ".join(plan.changes))
+        return _run_logged(config, paths, resume, logger, progress, console, plan)
 
 
 def _prepare_fresh(paths: RunPaths, config: RunConfig) -> None:
@@ -206,7 +208,19 @@ def _prepare_fresh(paths: RunPaths, config: RunConfig) -> None:
     write_json(paths.config, to_json_dict(config))
 
 
-def _prepare_resume(paths: RunPaths, config: RunConfig, force: bool) -> list[str]:
+@dataclass(frozen=True)
+class _RunStart:
+    """What the checks before a run found: the checkpoint to resume from (None: start at epoch 0), the
+    ``--init-from`` source of a run without a checkpoint, the config changes ``--force`` accepted."""
+
+    checkpoint: dict[str, Any] | None
+    source: InitSource | None
+    changes: list[str]
+    stored: RunConfig | None = None
+
+
+def _check_resume(paths: RunPaths, config: RunConfig, force: bool) -> _RunStart:
+    """Every check of a resume, reading only: the stored config, the checkpoint, the budget."""
     if not paths.config.is_file():
         raise RunDirError(f"cannot resume {paths.root}: it is not a run directory (no config.json)")
     stored = from_json_dict(read_config_json(paths.root))
@@ -216,10 +230,25 @@ def _prepare_resume(paths: RunPaths, config: RunConfig, force: bool) -> list[str
             f"cannot resume {paths.root} with a different config (pass --force to accept):\n  "
             + "\n  ".join(changes)
         )
+    checkpoint = _latest_for_resume(paths, MetricsFile(paths.metrics))
+    if checkpoint is not None and int(checkpoint["epoch"]) > config.epochs:
+        done = int(checkpoint["epoch"])
+        keep = (
+            f", or leave --epochs out to keep its budget of {stored.epochs}" if stored.epochs >= done else ""
+        )
+        raise ConfigError(
+            f"cannot resume {paths.root} with --epochs {config.epochs}: it has already done {done} epochs; "
+            f"give --epochs {done} or more{keep}"
+        )
+    source = load_init_source(config) if checkpoint is None else None  # killed before its first checkpoint
+    return _RunStart(checkpoint, source, changes, stored)
+
+
+def _write_resumed_config(paths: RunPaths, config: RunConfig, plan: _RunStart) -> None:
+    """After :func:`_check_resume` passed: the new budget (or the forced changes) into ``config.json``."""
     paths.checkpoints.mkdir(parents=True, exist_ok=True)
-    if to_json_dict(stored) != to_json_dict(config):
+    if plan.stored is None or to_json_dict(plan.stored) != to_json_dict(config):
         write_json(paths.config, to_json_dict(config))
-    return changes
 
 
 def _run_logged(
@@ -229,20 +258,14 @@ def _run_logged(
     logger: logging.Logger,
     progress: bool,
     console: Console | None,
-    source: InitSource | None = None,
+    plan: _RunStart,
 ) -> RunResult:
     from torch.utils.tensorboard import SummaryWriter
 
     seed_global_rngs(config.seed, config.device)
     metrics = MetricsFile(paths.metrics)
-    checkpoint = _latest_for_resume(paths, metrics) if resume else None
+    checkpoint, source = plan.checkpoint, plan.source
     start_epoch = -1 if checkpoint is None else int(checkpoint["epoch"])
-    if checkpoint is None and source is None:  # a resumed run killed before its first checkpoint
-        source = load_init_source(config)
-    if checkpoint is not None and start_epoch > config.epochs:
-        raise ConfigError(
-            f"{paths.root} has already done {start_epoch} epochs, more than the requested {config.epochs}"
-        )
     for name, table in (("metrics", metrics), ("discoveries", MetricsFile(paths.discoveries))):
         dropped = table.truncate_after(start_epoch)
         if dropped:
@@ -343,7 +366,12 @@ class _EpochLoop:
 
     def run(self, progress: bool, console: Console | None) -> None:
         if self.epoch >= self.config.epochs:
-            self.logger.info("nothing to do: %d of %d epochs done", self.epoch, self.config.epochs)
+            self.logger.info(
+                "nothing to do: %d of %d epochs done; pass --epochs N (more than %d) to extend the run",
+                self.epoch,
+                self.config.epochs,
+                self.epoch,
+            )
             return
         if not progress:
             self._train_until_done(None)
