@@ -12,6 +12,7 @@ from hme.cli.app import app
 
 COMMAND_MODULES: tuple[str, ...] = (
     "hme.cli.train_commands",
+    "hme.cli.config_command",
     "hme.cli.goal_commands",
     "hme.cli.env_commands",
     "hme.cli.demo_command",

@@ -9,10 +9,12 @@ before anything runs, with a message that names the key and the allowed keys at 
 from __future__ import annotations
 
 import difflib
+import enum
 import json
 import types
 import typing
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import (
@@ -302,3 +304,80 @@ def config_differences(
             continue
         lines.append(f"{key}: {old.get(key, '<absent>')!r} -> {new.get(key, '<absent>')!r}")
     return lines
+
+
+@dataclass(frozen=True)
+class ConfigKey:
+    """One key ``--set`` accepts: its dotted path, its type (constraints included), default and help."""
+
+    key: str
+    type: str
+    default: Any
+    required: bool
+    help: str
+
+
+def config_keys(kind: str) -> list[ConfigKey]:
+    """Every leaf key of a run config of trainer ``kind``, in model order (the trainer section's model
+    is the one registered for ``kind``), so that the valid keys can be listed before running."""
+    return _keys_of(RunConfig, (), kind)
+
+
+def _keys_of(model: type[BaseModel], prefix: tuple[str, ...], kind: str) -> list[ConfigKey]:
+    keys: list[ConfigKey] = []
+    for name, field in model.model_fields.items():
+        path = (*prefix, name)
+        child = get_trainer(kind).config_model if model is RunConfig and name == "trainer" else None
+        child = child or _model_of_annotation(field.annotation)
+        if child is not None:
+            keys.extend(_keys_of(child, path, kind))
+            continue
+        required = field.is_required()
+        default = None if required else field.get_default(call_default_factory=True)
+        keys.append(
+            ConfigKey(
+                ".".join(path),
+                type_text(field.annotation, field.metadata),
+                _plain(default),
+                required,
+                " ".join((field.description or "").split()),
+            )
+        )
+    return keys
+
+
+def type_text(annotation: Any, metadata: Sequence[Any] = ()) -> str:
+    """A field's type as a user writes it: ``float >= 0``, ``'paper' | 'small' | 'tiny'``, ``int | null``."""
+    if typing.get_origin(annotation) is Annotated:
+        annotation, *extra = typing.get_args(annotation)
+        metadata = [*metadata, *extra]
+    origin = typing.get_origin(annotation)
+    if origin is Literal:
+        text = " | ".join(repr(value) for value in typing.get_args(annotation))
+    elif origin in (Union, types.UnionType):
+        text = " | ".join(type_text(arg) for arg in typing.get_args(annotation))
+    elif annotation is type(None):
+        text = "null"
+    elif isinstance(annotation, type) and issubclass(annotation, enum.Enum):
+        text = " | ".join(repr(member.value) for member in annotation)
+    elif origin is not None:
+        text = str(annotation).replace("typing.", "")
+    else:
+        text = getattr(annotation, "__name__", str(annotation))
+    bounds = [
+        f"{symbol} {getattr(item, attribute)}"
+        for item in metadata
+        for attribute, symbol in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<"))
+        if getattr(item, attribute, None) is not None
+    ]
+    return " ".join([text, *bounds]) if bounds else text
+
+
+def _plain(value: Any) -> Any:
+    """A default as JSON data (tuples as lists, models as objects)."""
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    try:
+        return TypeAdapter(type(value)).dump_python(value, mode="json")
+    except Exception:  # an unusual default type: show its text
+        return str(value)
