@@ -50,7 +50,7 @@ from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings
 from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
 from hme.train.fetch_social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
 from hme.train.fetch_starts import COPLANAR, HELD, STACK, START_NAMES, StartSampler, StartsConfig
-from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
+from hme.train.trainer import CycleCallback, TrainerContext, evaluation_rng, register_trainer
 
 
 class FetchTrainerConfig(BaseModel):
@@ -193,8 +193,6 @@ class FetchTrainerConfig(BaseModel):
                     f"{self.stability_window - 1} steps, but {name} is {steps}"
                 )
         return self
-
-
 
 
 def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
@@ -364,6 +362,7 @@ class FetchTrainer:
         )
         self._warming_up = False
         self._cycle_env_steps = 0  # env steps stored in the running cycle, not yet in counters["env_steps"]
+        self.on_cycle: CycleCallback | None = None  # the runner's progress line (Trainer protocol)
         self._losses: dict[str, list[float]] = {}
         self._epoch_rollouts = np.zeros(4, dtype=np.int64)  # rollouts, successful, stable, goal = start
 
@@ -502,12 +501,18 @@ class FetchTrainer:
         are appended to ``discoveries.csv`` (hme.train.discoveries)."""
         self.social.allowed = False  # no social episode during warm-up
         self._warming_up = True
-        while self.counters["warmup_episodes"] < self.settings.warmup_episodes:
+        warmup = self.settings.warmup_episodes
+        while self.counters["warmup_episodes"] < warmup:
             self.counters["warmup_episodes"] += self._cycle(self._random_act)
+            if self.on_cycle is not None:
+                self.on_cycle(min(int(self.counters["warmup_episodes"]), warmup), warmup, "warm-up episodes")
         self._warming_up = False
         self.social.allowed = True
-        for _ in range(self.settings.cycles_per_epoch):
+        cycles = self.settings.cycles_per_epoch
+        for done in range(1, cycles + 1):
             self._cycle(self.act)
+            if self.on_cycle is not None:
+                self.on_cycle(done, cycles, "cycles")
         self.runner.settle()
         self.discoveries.flush(epoch)
         losses = {key: float(np.mean(values)) for key, values in sorted(self._losses.items())}

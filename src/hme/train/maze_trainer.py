@@ -37,7 +37,7 @@ from hme.rl.config import (
     ReplayConfig,
     SACConfig,
 )
-from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
+from hme.train.trainer import CycleCallback, TrainerContext, evaluation_rng, register_trainer
 
 EVAL_OPTIONS = ("backend",)
 
@@ -121,6 +121,7 @@ class MazeTrainer:
 
         self.config: MazeTrainerConfig = config.trainer
         self.context = context
+        self.on_cycle: CycleCallback | None = None  # the runner's progress line (Trainer protocol)
         c = self.config
         torch.set_num_threads(1)
         self.seed = int(config.seed)
@@ -221,7 +222,7 @@ class MazeTrainer:
         self.env.reset(seed=int(self.env_rng.integers(2**31)))
         timings = {"collect": 0.0, "graph": 0.0, "update": 0.0}
         losses: list[dict[str, float]] = []
-        for _ in range(c.cycles_per_epoch):
+        for done in range(1, c.cycles_per_epoch + 1):
             t0 = time.perf_counter()
             batch, beyond_fail, kinds = self._collect_cycle()
             t1 = time.perf_counter()
@@ -241,6 +242,8 @@ class MazeTrainer:
             self.totals["rollouts"] += len(kinds)
             self.totals["social_rollouts"] += int(np.isin(kinds, (1, 2)).sum())
             self.totals["env_steps"] += len(kinds) * c.rollout_steps
+            if self.on_cycle is not None:
+                self.on_cycle(done, c.cycles_per_epoch, "cycles")
         counts = self.scheduler.counts
         metrics: dict[str, float] = {
             "episodes": counts.episodes,

@@ -55,12 +55,18 @@ from hme.train.trainer import (
 if TYPE_CHECKING:
     from rich.console import Console
 
-#: Metrics shown on the progress line when the trainer reports them.
+#: Metrics shown on the progress line and the epoch log line when the trainer reports them, under their
+#: metrics.csv names, with what each is (the legend logged when training starts; docs/metrics.md).
 PROGRESS_KEYS: tuple[tuple[str, str], ...] = (
-    ("global_sr", "SR"),
-    ("known_goals", "known"),
-    ("coverage", "coverage"),
-    ("social_fraction", "social"),
+    (
+        "global_sr",
+        "success rate over every evaluation goal, the paper's SR (Fetch: a goal already true at the "
+        "start counts as reached, so an untrained 2-block agent scores about 0.075)",
+    ),
+    ("global_sr_nontrivial", "Fetch: success rate over goals not already true at the start (skill)"),
+    ("known_goals", "goals in the agent's memory"),
+    ("coverage", "maze: share of the cells known"),
+    ("social_fraction", "share of the episodes so far that were social"),
 )
 
 
@@ -342,6 +348,9 @@ class _EpochLoop:
         self.wall_before = 0.0
         self.session_start = time.perf_counter()
         self.last_row: dict[str, float] = {}
+        self.cycle: tuple[int, int, str] | None = None  # (done, total, unit) of the running epoch
+        self._started: tuple[float, int] | None = None  # (time, epoch) when this session's training began
+        self._legend_logged = False
 
     def wall_s(self) -> float:
         return self.wall_before + (time.perf_counter() - self.session_start)
@@ -373,17 +382,35 @@ class _EpochLoop:
                 self.epoch,
             )
             return
+        self._started = (time.perf_counter(), self.epoch)
+        self._log_legend_once()
         if not progress:
             self._train_until_done(None)
             return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 
         columns = (TextColumn("epoch"), MofNCompleteColumn(), BarColumn(), TextColumn("{task.description}"))
-        with Progress(*columns, TimeElapsedColumn(), console=console, transient=False) as bar:
+        with _progress_class()(*columns, TimeElapsedColumn(), console=console, transient=False) as bar:
             task = bar.add_task(self._progress_text(), total=self.config.epochs, completed=self.epoch)
-            self._train_until_done(
-                lambda: bar.update(task, completed=self.epoch, description=self._progress_text())
-            )
+            bar.metrics_text = self._metrics_text()
+
+            def show() -> None:
+                bar.metrics_text = self._metrics_text()
+                completed = self.epoch + self._cycle_fraction()
+                bar.update(task, completed=completed, description=self._progress_text())
+
+            def on_cycle(done: int, total: int, unit: str) -> None:
+                self.cycle = (done, total, unit)
+                show()
+
+            hooked = hasattr(self.trainer, "on_cycle")  # optional (Trainer protocol): cycles of an epoch
+            if hooked:
+                self.trainer.on_cycle = on_cycle  # type: ignore[attr-defined]
+            try:
+                self._train_until_done(show)
+            finally:
+                if hooked:
+                    self.trainer.on_cycle = None  # type: ignore[attr-defined]
 
     def _train_until_done(self, on_epoch: Any) -> None:
         while self.epoch < self.config.epochs:
@@ -399,6 +426,7 @@ class _EpochLoop:
                     f"train_epoch() and evaluate() both returned {', '.join(both)}; keys must differ"
                 )
             self._record(epoch, train, evaluation)
+            self._log_legend_once()
             if on_epoch is not None:
                 on_epoch()
 
@@ -418,7 +446,9 @@ class _EpochLoop:
                 self.writer.add_scalar(key, value, global_step=epoch)
         self.writer.flush()
         self.last_row = row
-        self.logger.info("%s", _summary(row))
+        self.cycle = None
+        eta = self._eta() if epoch < self.config.epochs else None
+        self.logger.info("%s%s", _summary(row), "" if eta is None else f" eta={eta}")
         self._checkpoint()
 
     def _checkpoint(self) -> None:
@@ -455,15 +485,86 @@ class _EpochLoop:
             },
         )
 
+    def _log_legend_once(self) -> None:
+        """Say once per session what the progress line's fields are, as soon as the rows have them."""
+        shown = [(key, meaning) for key, meaning in PROGRESS_KEYS if key in self.last_row]
+        if self._legend_logged or not shown:
+            return
+        self._legend_logged = True
+        fields = [
+            "epoch done/budget",
+            "cycle k/n of the running epoch",
+            "ETA: time left for the budget at this session's pace",
+            "episodes so far",
+            *(f"{key}: {meaning}" for key, meaning in shown),
+        ]
+        self.logger.info("progress fields: %s", "; ".join(fields))
+
+    def _cycle_fraction(self) -> float:
+        """The share of the running epoch's cycles done (0 outside an epoch and during a warm-up)."""
+        if self.cycle is None or self.cycle[2] != "cycles":
+            return 0.0
+        done, total, _ = self.cycle
+        return done / total if total > 0 else 0.0
+
+    def _eta(self) -> str | None:
+        """Time left for the budget at the pace of this session's epochs (None before any progress)."""
+        if self._started is None:
+            return None
+        start_time, start_epoch = self._started
+        fraction = self._cycle_fraction()
+        done = self.epoch - start_epoch + fraction
+        left = self.config.epochs - self.epoch - fraction
+        if done <= 0:
+            return None
+        return _duration((time.perf_counter() - start_time) / done * max(left, 0.0))
+
     def _progress_text(self) -> str:
+        """Beside the epoch bar: the cycle of the running epoch and the ETA of the budget."""
+        parts = []
+        if self.cycle is not None:
+            done, total, unit = self.cycle
+            parts.append(f"{'cycle' if unit == 'cycles' else unit} {done}/{total}")
+        if self.epoch < self.config.epochs:
+            parts.append(f"ETA {self._eta() or '?'}")
+        return "  ".join(parts)
+
+    def _metrics_text(self) -> str:
+        """Under the bar: the episodes and :data:`PROGRESS_KEYS` of the last row, by their column names."""
         row = self.last_row
         parts = [f"episodes {int(row.get('episodes', 0))}"]
-        parts += [f"{label} {_short(row[key])}" for key, label in PROGRESS_KEYS if key in row]
+        parts += [f"{key} {_short(row[key])}" for key, _ in PROGRESS_KEYS if key in row]
         return "  ".join(parts)
+
+
+def _progress_class() -> type:
+    """A rich Progress that shows a line of metrics under its bar (wrapped, never cut)."""
+    from rich.progress import Progress
+    from rich.text import Text
+
+    class MetricsProgress(Progress):
+        metrics_text = ""
+
+        def get_renderables(self) -> Any:
+            yield self.make_tasks_table(self.tasks)
+            if self.metrics_text:
+                yield Text(self.metrics_text, overflow="fold")
+
+    return MetricsProgress
 
 
 def _short(value: float) -> str:
     return f"{value:.3g}" if isinstance(value, float) else str(value)
+
+
+def _duration(seconds: float) -> str:
+    """``45s``, ``3m05s`` or ``2h07m``."""
+    whole = round(seconds)
+    if whole >= 3600:
+        return f"{whole // 3600}h{whole % 3600 // 60:02d}m"
+    if whole >= 60:
+        return f"{whole // 60}m{whole % 60:02d}s"
+    return f"{whole}s"
 
 
 def _summary(row: Mapping[str, float]) -> str:

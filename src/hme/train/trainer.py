@@ -116,8 +116,13 @@ class Trainer(Protocol):
     Metric values are plain floats or ints (NaN allowed, e.g. an empty class); keys are column names
     such as ``global_sr``, ``sr/<class>``, ``known_goals``, ``profile/<phase>``. The keys of
     :meth:`train_epoch` and :meth:`evaluate` must be disjoint and must not include ``epoch`` or
-    ``wall_s`` (the runner's). Keys the progress line shows when present: ``global_sr``,
-    ``known_goals``, ``coverage``, ``social_fraction``.
+    ``wall_s`` (the runner's). Keys the progress line shows when present: those of
+    :data:`hme.train.runner.PROGRESS_KEYS` (``global_sr``, ``global_sr_nontrivial``, ``known_goals``,
+    ``coverage``, ``social_fraction``).
+
+    Optional: a trainer with an ``on_cycle`` attribute (a :data:`CycleCallback` or None, None at
+    construction) calls it after each cycle of :meth:`train_epoch`; the runner sets it to advance the
+    progress line within an epoch. The callback must change nothing the trainer computes.
     """
 
     #: Top-level keys of :meth:`state_dict` stored only in ``checkpoints/latest.pt``, not in the
@@ -163,6 +168,11 @@ class Trainer(Protocol):
 
 
 TrainerFactory = Callable[["RunConfig", TrainerContext], Trainer]
+
+CycleCallback = Callable[[int, int, str], None]
+"""``on_cycle(done, total, unit)`` after each cycle of an epoch: ``done`` of ``total`` ``unit``, where
+``unit`` is ``"cycles"`` (the epoch's cycles) or, for a warm-up before the first cycle, what it counts
+(``"warm-up episodes"``)."""
 
 
 @dataclass(frozen=True)
