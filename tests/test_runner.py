@@ -299,10 +299,94 @@ def test_train_command_runs_refuses_and_resumes(tmp_path: Path) -> None:
     assert evaluated.exit_code == 0 and "sr/arm2" in evaluated.stdout
     row = MetricsFile(RunPaths(out).metrics).read_raw()[-1]
     default = cli.invoke(app, ["eval", str(out)])  # the run's own draws: the last row's global_sr
-    shown = dict(line.split() for line in default.stdout.splitlines()[1:])
+    shown = dict(line.split() for line in default.stdout.splitlines() if line.startswith("  "))
     assert default.exit_code == 0 and float(shown["global_sr"]) == float(row["global_sr"])
     seeded = cli.invoke(app, ["eval", str(out), "--seed", "4"])
     assert seeded.exit_code == 0 and "'seed': 4" in seeded.stdout
     help_text = cli.invoke(app, ["eval", "--help"]).stdout
     assert "--seed" in help_text and "metrics.csv row" in " ".join(help_text.split())
     assert torch.get_num_threads() == 1
+
+
+def test_eval_says_where_it_wrote_and_whether_it_equals_the_row(tmp_path: Path) -> None:
+    import csv
+
+    import hme.cli.train_commands  # noqa: F401  (registers the commands)
+    from hme.cli.app import app
+
+    run_dir = tmp_path / "run"
+    run(resolve("counter-bandit", "tiny"), run_dir, progress=False)  # 4 epochs, epoch_2.pt and epoch_4.pt
+    cli, paths = CliRunner(), RunPaths(run_dir)
+    latest = cli.invoke(app, ["eval", str(run_dir)])
+    assert latest.exit_code == 0, latest.output
+    lines = latest.stdout.splitlines()
+    count = sum(line.startswith("  ") for line in lines)
+    assert lines[-2:] == [
+        f"wrote {run_dir / 'evals' / 'latest.json'}",
+        f"equals the run's metrics.csv row of epoch 4 ({count} metrics)",
+    ]
+    assert (run_dir / "evals" / "latest.json").is_file()
+    older = cli.invoke(app, ["eval", str(run_dir), "--checkpoint", "epoch_2"])
+    assert older.stdout.splitlines()[-1] == f"equals the run's metrics.csv row of epoch 2 ({count} metrics)"
+    seeded = cli.invoke(app, ["eval", str(run_dir), "--seed", "4"])
+    assert seeded.stdout.splitlines()[-2] == f"wrote {run_dir / 'evals' / 'latest-seed=4.json'}"
+    assert "not compared with the run's row of epoch 4: the options change the evaluation" in seeded.stdout
+    with paths.metrics.open(newline="") as handle:
+        table = list(csv.DictReader(handle))
+    table[-1]["global_sr"] = "0.123"  # as if the row came from another machine
+    with paths.metrics.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    differs = cli.invoke(app, ["eval", str(run_dir)])
+    assert differs.exit_code == 0, differs.output
+    assert f"differs from the run's metrics.csv row of epoch 4 in 1 of {count} metrics" in differs.stdout
+    assert "global_sr: " in differs.stdout and "(row 0.123)" in differs.stdout
+
+
+def test_eval_checkpoint_errors_are_short_and_usage_errors_exit_2(tmp_path: Path) -> None:
+    import hme.cli.train_commands  # noqa: F401  (registers the commands)
+    from hme.cli.app import app
+
+    run_dir = tmp_path / "run"
+    run(resolve("counter-bandit", "tiny"), run_dir, progress=False)
+    cli, paths = CliRunner(), RunPaths(run_dir)
+    for name, expected in (
+        (
+            "foo",
+            "checkpoint name must be 'latest' or 'epoch_<k>', got 'foo' "
+            "(this run has latest, epoch_2, epoch_4)",
+        ),
+        ("epoch_3", f"{run_dir} has no checkpoint epoch_3 (this run has latest, epoch_2, epoch_4)"),
+    ):
+        result = cli.invoke(app, ["eval", str(run_dir), "--checkpoint", name])
+        assert result.exit_code == 2 and result.output == f"error: {expected}\n", result.output
+    data = paths.latest.read_bytes()
+    paths.latest.write_bytes(data[: len(data) // 2])
+    corrupt = cli.invoke(app, ["eval", str(run_dir)])
+    assert corrupt.exit_code == 1
+    assert corrupt.output == (
+        f"error: checkpoint {paths.latest} is corrupt or unreadable (truncated or damaged); the run cannot "
+        "resume from it (restart it in a new directory); hme eval/render can use --checkpoint epoch_4 "
+        "(newest of 2 others)\n"
+    )
+    assert len(corrupt.output) - len(str(paths.latest)) < 200
+    assert f"torch.load({paths.latest}) failed: " in paths.log.read_text()  # torch's own words: the log only
+
+
+def test_every_scale_and_the_maze_epoch_time_are_documented() -> None:
+    import hme.cli.train_commands  # noqa: F401  (registers the commands)
+    from hme.cli.app import app
+    from hme.experiments.config import SCALES
+
+    root = TESTS_DIR.parent
+    text = (root / "docs" / "running.md").read_text()
+    section = text.split("## Presets and scales\n", 1)[1].split("\n## ", 1)[0]
+    assert all(f"`--scale {scale}`" in section for scale in SCALES), section
+    assert "an epoch takes about 10 s on an idle 2-core CPU (benchmarks/results/maze_check.md)" in section
+    assert (
+        "One run alone on a quiet machine takes about 10 s per epoch"
+        in (root / "benchmarks" / "results" / "maze_check.md").read_text()
+    )  # the number's source
+    shown = " ".join(CliRunner().invoke(app, ["train", "--help"]).stdout.split())
+    assert "paper (default; a maze epoch takes about 10 s on an idle 2-core CPU), small (Fetch only" in shown

@@ -44,7 +44,12 @@ def train(
         str | None, typer.Option("--preset", help="Condition to run (see `hme presets`).")
     ] = None,
     scale: Annotated[
-        str, typer.Option("--scale", help="Size: paper (default), small (Fetch) or tiny.")
+        str,
+        typer.Option(
+            "--scale",
+            help="Size: paper (default; a maze epoch takes about 10 s on an idle 2-core CPU), small "
+            "(Fetch only: 3 blocks) or tiny (tests and demos).",
+        ),
     ] = "paper",
     out: Annotated[
         Path | None,
@@ -191,9 +196,9 @@ def evaluate(
     """Evaluate a run's checkpoint; prints the metrics and saves them under DIR/evals/.
 
     By default the evaluation reproduces the run's metrics.csv row of the checkpoint's epoch (same starts
-    and goals, drawn from the run seed and the epoch); --seed S draws fresh ones.
+    and goals, drawn from the run seed and the epoch) and says whether it does; --seed S draws fresh ones.
     """
-    from hme.train.runner import evaluate_run
+    from hme.train.runner import evaluate_run, row_differences
 
     options = _parse_options(option or [])
     if goals is not None:
@@ -201,9 +206,25 @@ def evaluate(
     result = _guarded(
         lambda: evaluate_run(run_dir, options or None, checkpoint=checkpoint, device=device, seed=seed)
     )
-    typer.echo(f"{run_dir} {result['checkpoint']} (epoch {result['epoch']}) options {result['options']}")
+    epoch = result["epoch"]
+    typer.echo(f"{run_dir} {result['checkpoint']} (epoch {epoch}) options {result['options']}")
     for key, value in result["metrics"].items():
         typer.echo(f"  {key:<32} {value:.6g}" if isinstance(value, float) else f"  {key:<32} {value}")
+    typer.echo(f"wrote {result['path']}")
+    if result["options"]:
+        typer.echo(f"not compared with the run's row of epoch {epoch}: the options change the evaluation")
+        return
+    differences = row_differences(run_dir, epoch, result["metrics"])
+    if differences is None:
+        typer.echo(f"the run's metrics.csv has no row of epoch {epoch} to compare with")
+    elif not differences:
+        typer.echo(f"equals the run's metrics.csv row of epoch {epoch} ({len(result['metrics'])} metrics)")
+    else:
+        typer.echo(
+            f"differs from the run's metrics.csv row of epoch {epoch} in {len(differences)} of "
+            f"{len(result['metrics'])} metrics (another machine type, other library versions or changed "
+            f"code give other numbers): {'; '.join(differences)}"
+        )
 
 
 @app.command("presets")

@@ -92,11 +92,26 @@ class RunPaths:
         return self.checkpoints / f"epoch_{epoch}.pt"
 
     def checkpoint(self, name: str) -> Path:
-        """A checkpoint by name: ``latest`` or ``epoch_<k>`` (with or without ``.pt``)."""
+        """A checkpoint by name: ``latest`` or ``epoch_<k>`` (with or without ``.pt``); another name is a
+        :class:`RunDirError` (a usage error) that lists the run's checkpoints."""
         stem = name.removesuffix(".pt")
         if stem != "latest" and not (stem.startswith("epoch_") and stem[6:].isdigit()):
-            raise ValueError(f"checkpoint name must be 'latest' or 'epoch_<k>', got {name!r}")
+            raise RunDirError(
+                f"checkpoint name must be 'latest' or 'epoch_<k>', got {name!r} ({self.checkpoint_list()})"
+            )
         return self.checkpoints / f"{stem}.pt"
+
+    def checkpoint_names(self) -> list[str]:
+        """The run's checkpoints by name: ``latest`` first, then ``epoch_<k>`` by epoch."""
+        return _checkpoint_names(self.checkpoints)
+
+    def checkpoint_list(self) -> str:
+        """``this run has latest, epoch_10, epoch_20`` (or ``this run has no checkpoint``)."""
+        names = self.checkpoint_names()
+        if not names:
+            return "this run has no checkpoint"
+        shown = ", ".join(names) if len(names) <= 4 else f"{', '.join(names[:3])}, ... {names[-1]}"
+        return f"this run has {shown}"
 
 
 def is_run_dir(path: Path) -> bool:
@@ -307,25 +322,40 @@ def build_checkpoint(
     }
 
 
+def _checkpoint_names(directory: Path) -> list[str]:
+    """The checkpoints in ``directory`` by name: ``latest`` first, then ``epoch_<k>`` by epoch."""
+    found = {path.stem for path in directory.glob("*.pt")} if directory.is_dir() else set()
+    periodic = [stem for stem in found if stem.startswith("epoch_") and stem[6:].isdigit()]
+    periodic.sort(key=lambda stem: int(stem[6:]))
+    return (["latest"] if "latest" in found else []) + periodic
+
+
 def _other_checkpoints_hint(path: Path) -> str:
     """What to do instead of loading the unreadable ``path``, given the checkpoints beside it."""
+    others = [name for name in _checkpoint_names(path.parent) if name != path.stem]
+    fallback = "latest" if "latest" in others else (others[-1] if others else None)
+    if path.stem == "latest":
+        if fallback is None:
+            return "the run keeps no other checkpoint: restart it in a new directory"
+        advice = "the run cannot resume from it (restart it in a new directory); "
+    else:
+        advice = ""
+    if fallback is None:
+        return f"{advice}the run has no other checkpoint"
+    count = f"newest of {len(others)} others" if len(others) > 1 else "the only other one"
+    return f"{advice}hme eval/render can use --checkpoint {fallback} ({count})"
 
-    def epoch_of(candidate: Path) -> int:
-        return int(candidate.stem.removeprefix("epoch_"))
 
-    others = sorted(
-        (c for c in path.parent.glob("epoch_*.pt") if c != path and c.stem[6:].isdigit()), key=epoch_of
-    )
-    if not others:
-        return (
-            "the run keeps no other checkpoint (checkpoint_every=0 or none written yet), so it cannot be "
-            "resumed, evaluated or rendered: restart it in a new directory"
-        )
-    names = ", ".join(c.stem for c in others)
-    return (
-        f"the run cannot resume from it (restart it in a new directory), but `hme eval` and `hme render` can "
-        f"use an older checkpoint: --checkpoint {others[-1].stem} (this run has {names})"
-    )
+def _load_problem(exc: BaseException) -> str:
+    """What is wrong with a file ``torch.load`` refused, in a few words (the full text goes to the log)."""
+    text = str(exc)
+    if isinstance(exc, PermissionError):
+        return "permission denied"
+    if isinstance(exc, EOFError | OSError) or "zip archive" in text or "central directory" in text:
+        return "truncated or damaged"
+    if type(exc).__name__ == "UnpicklingError":
+        return "not a torch checkpoint"
+    return f"torch.load raised {type(exc).__name__}"
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
@@ -341,11 +371,9 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # torch and pickle raise many types for a truncated or foreign file
-        reason = str(exc).splitlines()[0] if str(exc) else ""
-        raise CheckpointError(
-            f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__}: {reason}); "
-            + _other_checkpoints_hint(path)
-        ) from exc
+        problem = f"checkpoint {path} is corrupt or unreadable ({_load_problem(exc)})"
+        # torch's own text stays in __cause__ (hme eval writes it to log.txt)
+        raise CheckpointError(f"{problem}; {_other_checkpoints_hint(path)}") from exc
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not an hme checkpoint of format {CHECKPOINT_FORMAT}")
     missing = [key for key in ("epoch", "config", "runner", "trainer") if key not in data]

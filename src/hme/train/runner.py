@@ -586,7 +586,9 @@ def evaluate_run(
     The trainer gets the checkpoint's epoch, so by default the evaluation draws the starts and goals of the
     run's own evaluation after that epoch and reproduces its ``metrics.csv`` row (options aside). ``seed``
     draws other ones (:func:`hme.train.trainer.evaluation_rng`). The result (checkpoint, epoch, options,
-    metrics) is written to ``evals/<checkpoint>[-options].json`` in the run directory and returned.
+    metrics) is written to ``evals/<checkpoint>[-options].json`` in the run directory and returned, with
+    ``path``: that file. A checkpoint name that is not ``latest`` or ``epoch_<k>``, or that the run does not
+    have, is a :class:`RunDirError` listing the run's checkpoints.
     """
     options = dict(options or {})
     reserved = sorted(set(options) & set(EVAL_CONTEXT_OPTIONS))
@@ -603,8 +605,17 @@ def evaluate_run(
         config = build_config({**to_json_dict(config), "device": device})
     check_device(config.device)
     path = paths.checkpoint(checkpoint)
-    state = load_checkpoint(path)
+    if not path.is_file():
+        raise RunDirError(f"{paths.root} has no checkpoint {path.stem} ({paths.checkpoint_list()})")
     with run_logging(paths, console) as logger:
+        try:
+            state = load_checkpoint(path)
+        except CheckpointError as exc:
+            if exc.__cause__ is not None:  # torch's full text, for the log only
+                logger.error(
+                    "torch.load(%s) failed: %s: %s", path, type(exc.__cause__).__name__, exc.__cause__
+                )
+            raise
         seed_global_rngs(config.seed, config.device)
         trainer = build_trainer(
             config, TrainerContext(paths, logger.getChild(config.kind), config.device, None)
@@ -622,6 +633,27 @@ def evaluate_run(
         }
         suffix = "".join(f"-{key}={value}" for key, value in sorted(options.items()))
         name = re.sub(r"[^A-Za-z0-9_.=-]+", "_", f"{path.stem}{suffix}")
-        write_json(paths.root / "evals" / f"{name}.json", result)
+        written = paths.root / "evals" / f"{name}.json"
+        write_json(written, result)
         logger.info("evaluated %s (epoch %d) with options %s", path.stem, result["epoch"], result["options"])
-        return result
+        return {**result, "path": str(written)}
+
+
+def row_differences(run_dir: Path, epoch: int, metrics: Mapping[str, Any]) -> list[str] | None:
+    """How ``metrics`` (an evaluation of the epoch-``epoch`` checkpoint) differ from the run's own
+    ``metrics.csv`` row of that epoch: ``key: evaluated (row value)`` per differing metric, [] when every
+    metric is equal (NaN equals NaN), None when the run has no row for that epoch."""
+    from hme.train.run_dir import read_metrics
+
+    found = [row for row in read_metrics(Path(run_dir)) if row.get("epoch") == epoch]
+    if not found:
+        return None
+    row = found[-1]
+    differences = []
+    for key, value in metrics.items():
+        stored = row.get(key)
+        if stored is None:
+            differences.append(f"{key}: {value!r} (no such column)")
+        elif not (float(value) == stored or (np.isnan(float(value)) and np.isnan(stored))):
+            differences.append(f"{key}: {value!r} (row {stored!r})")
+    return differences
