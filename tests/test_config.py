@@ -149,3 +149,10 @@ def test_presets_command_lists_presets_and_families() -> None:
     lines = result.stdout.splitlines()
     assert any(line.startswith("counter-bandit ") and "Test bandit trainer." in line for line in lines)
     assert any(line.startswith("counter-arms-<arms> ") and "(e.g. counter-arms-3)" in line for line in lines)
+
+
+def test_null_clears_an_optional_text_field_instead_of_becoming_text() -> None:
+    assert resolve("counter-bandit", "tiny", ["init_from=/some/run"]).init_from == "/some/run"
+    assert resolve("counter-bandit", "tiny", ["init_from=null"]).init_from is None
+    with pytest.raises(ConfigError, match=r"trainer\.arms"):
+        resolve("counter-bandit", "tiny", ["trainer.arms=null"])  # not optional: still refused

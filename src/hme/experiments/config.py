@@ -215,6 +215,11 @@ def _leaf_annotation(path: tuple[str, ...], kind: str) -> Any:
 
 def _typed_value(item: str, path: tuple[str, ...], raw: str, annotation: Any) -> Any:
     adapter = TypeAdapter(annotation)
+    if raw == "null":  # None where the field allows it, before a text field could take it as "null"
+        try:
+            return adapter.validate_python(None)
+        except ValidationError:
+            pass
     try:
         return adapter.validate_python(raw)
     except ValidationError as raw_error:
