@@ -40,16 +40,23 @@ from hme.experiments.report import (
     ReportContext,
     ReportSection,
     RunRecord,
+    colors_for,
     compare_final,
     curve,
     final_values,
     format_mean_std,
     json_number,
+    new_figure,
+    place_legends,
     plot_curves,
     register_report_section,
+    same_setting,
+    save_figure,
+    set_title,
     single_seed_note,
     table_json,
     welch,
+    wrap_title,
 )
 from hme.goals.evaluation import CLASS_NAMES, class_names
 from hme.goals.partner import OTHER_CLASS
@@ -65,15 +72,12 @@ TABLE2_ROWS: tuple[tuple[str, str, float], ...] = (
 """(row label, metrics column, scale) of Table 2."""
 
 
-def _save(figure: Any, path: Path) -> Path:
-    """Lay out, write and close ``figure``."""
-    import matplotlib.pyplot as plt
+def class_colors() -> dict[str, str]:
+    """One colour per evaluation class (``other`` included), the same in every panel of Figure 4."""
+    import matplotlib
 
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path)
-    plt.close(figure)
-    return path
+    cmap = matplotlib.colormaps["tab20"]
+    return {name: matplotlib.colors.to_hex(cmap(i)) for i, name in enumerate((*CLASS_NAMES, OTHER_CLASS))}
 
 
 def has_column(groups: Mapping[str, Sequence[RunRecord]], name: str) -> bool:
@@ -266,9 +270,7 @@ def class_step_table(
                 missing.append(f"{name} seed {record.seed}")
             else:
                 steps.setdefault(name, []).append((record.seed, first))
-    reference = DISCOVERY_REFERENCE if DISCOVERY_REFERENCE in steps else reference
-    if reference not in steps:
-        reference = None
+    reference = event_reference(groups, reference, list(steps))
     found = [label for runs in steps.values() for _, first in runs for label in first]
     table: dict[str, dict[str, ClassStepStats]] = {}
     for label in discovery_classes(groups, found):
@@ -280,11 +282,27 @@ def class_step_table(
         if reference is not None:
             base = row[reference].values
             for name, stats in row.items():
-                if name != reference:
+                if name != reference and same_setting(groups[name], groups[reference]):
                     t, p = welch(stats.values.astype(float), base.astype(float))
                     row[name] = replace(stats, t=t, p=p)
         table[label] = row
     return table, reference, missing
+
+
+def event_reference(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, candidates: Sequence[str]
+) -> str | None:
+    """The group the event times are tested against: the one group of :data:`DISCOVERY_REFERENCE` at the
+    reference's scale and partner, else ``reference``; None when neither is among ``candidates``."""
+    individual = [
+        name
+        for name in candidates
+        if groups[name][0].preset == DISCOVERY_REFERENCE
+        and (reference is None or same_setting(groups[name], groups[reference]))
+    ]
+    if len(individual) == 1:
+        return individual[0]
+    return reference if reference in candidates else None
 
 
 def discovery_table(
@@ -331,37 +349,62 @@ def class_steps_markdown(
 
 
 def plot_class_steps(
-    table: Mapping[str, Mapping[str, ClassStepStats]], path: Path, *, ylabel: str, title: str
+    table: Mapping[str, Mapping[str, ClassStepStats]],
+    path: Path,
+    *,
+    ylabel: str,
+    title: str,
+    never: str = "not reached",
+    colors: Mapping[str, str] | None = None,
 ) -> Path:
-    """Env steps per class (x), one point per seed, one colour and offset per preset."""
-    import matplotlib
+    """Env steps per class (x), one point per seed, one colour (``colors``) and offset per preset.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    When no seed of any preset got there, the axes say ``never`` instead of standing empty."""
     labels = [label for label, row in table.items() if any(len(s.values) for s in row.values())]
     names = list(next(iter(table.values()))) if table else []
-    figure, ax = plt.subplots(figsize=(1.8 + 0.9 * len(labels) * max(1, len(names)) / 2, 4.0), dpi=100)
-    width = 0.8 / max(1, len(names))
+    colors = colors_for(dict.fromkeys(names), colors)
+    width = max(5.0, 1.8 + 0.9 * len(labels) * max(1, len(names)) / 2)
+    figure, axes = new_figure(width, 4.0)
+    ax = axes[0][0]
+    step = 0.8 / max(1, len(names))
+    values_drawn = []
     for k, name in enumerate(names):
         xs, ys = [], []
         for i, label in enumerate(labels):
             values = table[label][name].values
-            xs += [i - 0.4 + width * (k + 0.5)] * len(values)
+            xs += [i - 0.4 + step * (k + 0.5)] * len(values)
             ys += values.tolist()
+        values_drawn += ys
         runs = next(iter(table.values()))[name].runs
-        ax.scatter(xs, ys, s=18, alpha=0.8, label=f"{name} (n={runs})")
-    ax.set_xticks(np.arange(len(labels)))
-    ax.set_xticklabels(labels)
-    ax.set_xlim(-0.6, len(labels) - 0.4)
+        ax.scatter(xs, ys, s=18, alpha=0.8, color=colors[name], label=f"{name} (n={runs})")
     if labels:
-        ax.set_yscale("log")
+        ax.set_xticks(np.arange(len(labels)))
+        ax.set_xticklabels(labels)
+        ax.set_xlim(-0.6, len(labels) - 0.4)
+        positive = [v for v in values_drawn if v > 0]
+        if min(values_drawn) > 0:
+            ax.set_yscale("log")
+        elif positive:  # a class got there at step 0: a log axis would hide it
+            ax.set_yscale("symlog", linthresh=min(positive))
+    else:
+        ax.set_xticks(np.arange(len(table)))
+        ax.set_xticklabels(list(table))
+        ax.set_yticks([])
+        ax.text(
+            0.5,
+            0.5,
+            f"{never}\n(no seed of any preset, for any class)",
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            fontsize=13,
+        )
     ax.set_xlabel("class")
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
+    set_title(ax, title)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize="x-small")
-    return _save(figure, path)
+    place_legends(figure, [ax], fontsize="x-small")
+    return save_figure(figure, path)
 
 
 @dataclass(frozen=True)
@@ -405,6 +448,7 @@ def class_step_section(
     missing: Sequence[str],
     out: Path,
     spec: ClassStepReport,
+    colors: Mapping[str, str] | None = None,
 ) -> ReportSection:
     """The figure, the table and ``<stem>.json`` of one env-steps-until table."""
     if not table or not any(row for row in table.values()):
@@ -432,23 +476,34 @@ def class_step_section(
     if missing:
         text += f"\n{spec.absent} (left out): " + ", ".join(missing) + ".\n"
     figure = plot_class_steps(
-        table, out / f"fig_{spec.stem}.png", ylabel=spec.ylabel, title=spec.figure_title
+        table,
+        out / f"fig_{spec.stem}.png",
+        ylabel=spec.ylabel,
+        title=spec.figure_title,
+        never=spec.never,
+        colors=colors,
     )
     return ReportSection(spec.title, text, [figure])
 
 
 def discovery_section(
-    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+    groups: Mapping[str, Sequence[RunRecord]],
+    reference: str | None,
+    out: Path,
+    colors: Mapping[str, str] | None = None,
 ) -> ReportSection:
     """The time-to-first-discovery figure and table (``time_to_discovery.json`` too)."""
-    return class_step_section(*discovery_table(groups, reference), out, DISCOVERY_REPORT)
+    return class_step_section(*discovery_table(groups, reference), out, DISCOVERY_REPORT, colors)
 
 
 def competence_section(
-    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+    groups: Mapping[str, Sequence[RunRecord]],
+    reference: str | None,
+    out: Path,
+    colors: Mapping[str, str] | None = None,
 ) -> ReportSection:
     """The time-to-competence figure and table (``time_to_competence.json`` too)."""
-    return class_step_section(*competence_table(groups, reference), out, COMPETENCE_REPORT)
+    return class_step_section(*competence_table(groups, reference), out, COMPETENCE_REPORT, colors)
 
 
 # ---------------------------------------------------------------------------------------------- figures
@@ -464,58 +519,69 @@ def plot_panels(
     title: str,
     x: str,
     ylim: tuple[float, float] | None = None,
+    colors: Mapping[str, str] | None = None,
+    count_in_label: bool = True,
 ) -> Path:
-    """A row-major grid of panels (at most 3 per row), each with labelled mean ± std curves."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """A row-major grid of panels (at most 3 per row), each with labelled mean ± std curves; a label has
+    one colour (``colors``, else by first appearance) in every panel. ``count_in_label``: each curve's
+    label says its number of runs (leave it off when the panel title says it)."""
+    labels = list(dict.fromkeys(label for _, curves in panels for label, _ in curves))
+    colors = colors_for(dict.fromkeys(labels), colors)
     columns = min(3, len(panels))
     rows = math.ceil(len(panels) / columns)
-    figure, axes = plt.subplots(rows, columns, figsize=(4.4 * columns, 3.4 * rows), dpi=100, squeeze=False)
+    figure, axes = new_figure(4.4 * columns, 3.4 * rows + 0.4, rows, columns)
     for ax, (panel_title, curves) in zip(axes.flat, panels, strict=False):
         for label, c in curves:
-            (line,) = ax.plot(c.x, c.mean, label=f"{label} (n={c.n})")
-            ax.fill_between(c.x, c.mean - c.std, c.mean + c.std, color=line.get_color(), alpha=0.2)
-        ax.set_title(panel_title, fontsize=10)
+            ax.plot(c.x, c.mean, color=colors[label], label=f"{label} (n={c.n})" if count_in_label else label)
+            ax.fill_between(c.x, c.mean - c.std, c.mean + c.std, color=colors[label], alpha=0.2)
+        ax.set_title(wrap_title(panel_title, 4.0, 10), fontsize=10)
         ax.set_xlabel(x)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         if ylim is not None:
             ax.set_ylim(*ylim)
-        if curves:
-            ax.legend(fontsize="x-small")
+    place_legends(figure, list(axes.flat)[: len(panels)], fontsize="x-small")
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
-    figure.suptitle(title)
-    return _save(figure, path)
+    figure.suptitle(wrap_title(title, 4.4 * columns))
+    return save_figure(figure, path)
 
 
 def plot_final_bars(
-    groups: Mapping[str, Sequence[RunRecord]], columns: Sequence[str], path: Path, *, title: str
+    groups: Mapping[str, Sequence[RunRecord]],
+    columns: Sequence[str],
+    path: Path,
+    *,
+    title: str,
+    colors: Mapping[str, str] | None = None,
 ) -> Path:
-    """Grouped bars: the final value of each column (mean ± std over seeds) for every preset."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, ax = plt.subplots(figsize=(1.6 + 1.3 * len(columns) * max(1, len(groups)) / 2, 3.8), dpi=100)
+    """Grouped bars: the final value of each column (mean ± std over seeds) for every preset, in the
+    preset's colour (``colors``)."""
+    colors = colors_for(groups, colors)
+    figure, axes = new_figure(max(4.5, 1.6 + 1.3 * len(columns) * max(1, len(groups)) / 2), 3.8)
+    ax = axes[0][0]
     width = 0.8 / max(1, len(groups))
     positions = np.arange(len(columns))
     for k, (name, records) in enumerate(groups.items()):
         finals = [final_values(records, column)[1] for column in columns]
         means = [float(v.mean()) if len(v) else math.nan for v in finals]  # no bar without data
         stds = [float(v.std(ddof=1)) if len(v) > 1 else 0.0 for v in finals]
-        ax.bar(positions + k * width, means, width, yerr=stds, capsize=3, label=f"{name} (n={len(records)})")
+        ax.bar(
+            positions + k * width,
+            means,
+            width,
+            yerr=stds,
+            capsize=3,
+            color=colors[name],
+            label=f"{name} (n={len(records)})",
+        )
     ax.set_xticks(positions + width * (len(groups) - 1) / 2)
     ax.set_xticklabels([column.split("/", 1)[-1] for column in columns])
     ax.set_ylabel("count at the last common epoch")
-    ax.set_title(title)
+    set_title(ax, title)
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize="x-small")
-    return _save(figure, path)
+    place_legends(figure, [ax], fontsize="x-small")
+    return save_figure(figure, path)
 
 
 def _class_curves(
@@ -535,6 +601,7 @@ def _class_curves(
 def fetch_sections(context: ReportContext) -> list[ReportSection]:
     """Table 2 and Figures 2a, 2b, 3, 4, 5, written into the report directory."""
     groups, reference, x, out = context.groups, context.reference, context.x, context.out_dir
+    colors = colors_for(groups, context.colors)
     if not groups:
         return []
     sections = []
@@ -543,7 +610,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
     table = table2(filled, reference)
     write_json(out / "table2.json", table2_json(table, reference))
     notes = [
-        f"Mean ± std (sample std) over seeds at the last epoch common to a preset's runs; p: Welch t-test "
+        f"Mean ± std (sample std) over seeds at the last epoch common to a group's runs; p: Welch t-test "
         f"against `{reference}` (scipy, unequal variances), * when p < {ALPHA}. The share of social "
         "episodes is `100 * social_fraction` (social episodes / all episodes since the start)."
     ]
@@ -566,7 +633,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         ("stepping_stones", "fig2b_stepping_stones.png", "Figure 2b: stepping stones"),
     ):
         if has_column(groups, column):
-            figures_2.append(plot_curves(groups, column, out / name, x=x, title=title))
+            figures_2.append(plot_curves(groups, column, out / name, x=x, title=title, colors=colors))
         else:
             skipped.append(f"`{column}` ({title.split(':')[0]})")
     text = f"Not drawn, no run has the column: {', '.join(skipped)}.\n" if skipped else ""
@@ -585,6 +652,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
                 ylabel="configurations discovered",
                 x=x,
                 title="Figure 3: discoveries of the hardest classes",
+                colors=colors,
             )
         )
         counted = "ended" if any(has_column(groups, f"ended/{name}") for name in present) else "discovered"
@@ -594,6 +662,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
                 [f"{counted}/{name}" for name in present],
                 out / "fig5_final_counts.png",
                 title=f"Figure 5: final `{counted}/<class>` counts",
+                colors=colors,
             )
         )
         text += f"Figure 5 counts `{counted}/<class>`" + (
@@ -606,13 +675,15 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
             f"No data for {', '.join(absent)} (the class needs more blocks, or the column is not logged).\n"
         )
     sections.append(ReportSection("Fetch: Figures 3 and 5 (discoveries)", text, figures_35))
-    sections.append(discovery_section(groups, reference, out))
-    sections.append(competence_section(groups, reference, out))
+    sections.append(discovery_section(groups, reference, out, colors))
+    sections.append(competence_section(groups, reference, out, colors))
 
     per_preset = []
     for group, records in groups.items():
         curves = [(name, curve(records, f"sr/{name}", x)) for name in CLASS_NAMES]
-        per_preset.append((group, [(name, c) for name, c in curves if _has_values(c)]))
+        per_preset.append(
+            (f"{group} (n={len(records)})", [(name, c) for name, c in curves if _has_values(c)])
+        )
     if any(curves for _, curves in per_preset):
         figure4 = plot_panels(
             per_preset,
@@ -621,6 +692,8 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
             x=x,
             title="Figure 4: success rate per evaluation class",
             ylim=(-0.03, 1.03),
+            colors=class_colors(),
+            count_in_label=False,
         )
         sections.append(ReportSection("Fetch: Figure 4 (SR per class)", "", [figure4]))
     else:
@@ -639,6 +712,7 @@ __all__ = [
     "REACH_WINDOW",
     "TABLE2_ROWS",
     "ClassStepStats",
+    "class_colors",
     "class_step_section",
     "class_step_table",
     "class_steps_markdown",
@@ -647,6 +721,7 @@ __all__ = [
     "competence_table",
     "discovery_section",
     "discovery_table",
+    "event_reference",
     "fetch_sections",
     "first_discovery_steps",
     "first_reach",
