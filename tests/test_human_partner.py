@@ -207,6 +207,63 @@ def test_bad_answers_get_a_4xx_with_a_reason_and_the_query_stays_open(client_and
     assert again.status_code == 409 and "closed: it was answered" in again.json()["detail"]
 
 
+def test_the_state_confirms_the_accepted_answer_until_the_next_one(client_and_broker: Any) -> None:
+    """The page's confirmation comes from the run: the state keeps the last accepted answer, also once the
+    next query is open, and a refused answer leaves it as it was."""
+    client, broker = client_and_broker
+    assert client.get("/api/state").json()["accepted"] is None
+    first = Asker(broker, [4, 5])
+    first.start()
+    query = first.open_id()
+    assert client.post("/api/answer", json={"query": query, "answer": 6}).status_code == 422
+    assert client.get("/api/state").json()["accepted"] is None  # a refusal confirms nothing
+    accepted = client.post("/api/answer", json={"query": query, "answer": 5})
+    assert accepted.json() == {"ok": True, "query": query, "kind": "frontier", "proposed": 5}
+    first.join(5)
+    second = Asker(broker, [7])
+    second.start()
+    state = client.get("/api/state").json()
+    assert state["query"]["id"] == second.open_id() != query
+    assert state["accepted"] == {"query": query, "kind": "frontier", "proposed": 5}
+    client.post("/api/answer", json={"query": second.open_id(), "answer": 7})
+    second.join(5)
+    assert client.get("/api/state").json()["accepted"]["proposed"] == 7
+
+
+def test_the_service_logs_the_answer_counts_when_they_change(caplog: pytest.LogCaptureFixture) -> None:
+    """At a cycle's start, at most once a minute and only after a change: how many queries the person and
+    the simulated partner answered (the console shows the run's log)."""
+    pytest.importorskip("fastapi")
+    import logging
+
+    from hme.human.config import PartnerConfig
+    from hme.human.service import COUNTS_EVERY_S, HumanService
+
+    now = [100.0]
+    config = PartnerConfig(kind="human", port=0, wait_s=0, max_human_answers=3)
+    service = HumanService(config, None, logging.getLogger("test-human-counts"), clock=lambda: now[0])
+    lines = lambda: [r.getMessage() for r in caplog.records if "queries answered" in r.getMessage()]  # noqa: E731
+    caplog.set_level(logging.INFO, logger="test-human-counts")
+    try:
+        service.begin_cycle()
+        assert service.broker.ask("frontier", {}, _one_of([1]), {}) is None  # no wait: a fallback
+        service.begin_cycle()
+        now[0] += COUNTS_EVERY_S - 1
+        service.begin_cycle()
+        assert lines() == []  # changed, but not a minute since the start
+        now[0] += 1
+        service.begin_cycle()
+        assert lines() == [
+            "human partner: 0 queries answered by the person (cap 3), 1 by the simulated partner in the "
+            "person's place"
+        ]
+        now[0] += 10 * COUNTS_EVERY_S
+        service.begin_cycle()
+        assert len(lines()) == 1  # nothing changed since
+    finally:
+        service.close()
+
+
 def test_an_answer_after_the_wait_ran_out_is_refused(client_and_broker: Any) -> None:
     client, broker = client_and_broker
     broker.wait_s = 0.3
@@ -340,6 +397,15 @@ def test_a_run_past_the_cap_is_answered_by_the_simulated_partner(tmp_path: Path)
     assert row["human_answers"] == 0 and row["fallback_answers"] > 0
     assert row["partner/frontier_proposals"] + row["partner/terminal_proposals"] > 0
     assert not (tmp_path / "run" / "human_answers.jsonl").exists()
+    log = (tmp_path / "run" / "log.txt").read_text().splitlines()
+    epoch_line = [line for line in log if " epoch=1 " in line]
+    assert epoch_line and f"human_answers=0 fallback_answers={int(row['fallback_answers'])}" in epoch_line[0]
+    first, added = [line for line in log if "progress fields" in line]  # epoch 0's, then training's
+    assert "progress fields: " in first and "human_answers" not in first
+    legend = added.split("progress fields added: ", 1)[1]
+    assert "human_answers: --partner human: queries the person answered so far" in legend
+    assert "social_fraction: share of the episodes so far that were social" in legend
+    assert "fallback_answers: --partner human: queries the simulated partner answered" in legend
 
 
 def _answer_in_thread(broker: QueryBroker, call: Any) -> tuple[threading.Thread, dict[str, Any]]:

@@ -6,7 +6,8 @@ query is open at a time (the trainer asks them one after the other); every query
 the same budget, which :meth:`QueryBroker.begin_cycle` renews. Past the budget, or once the person has
 answered ``max_human_answers`` queries, ``ask`` returns None at once and the caller lets the simulated
 partner answer (a *fallback*). Every accepted answer is appended to a JSON-lines log, fsynced, before
-the person is told it was accepted.
+the person is told it was accepted; the page's state keeps the last accepted answer (``accepted``), so the
+page confirms it even after the next query has opened or the page was reloaded.
 
 Standard library only: the web server (:mod:`hme.human.server`) imports FastAPI, this module does not.
 """
@@ -95,6 +96,7 @@ class QueryBroker:
         self._world: dict[str, Any] = {}
         self._agent: dict[str, Any] = {}
         self._notice = ""
+        self._accepted: dict[str, Any] | None = None
         self._cond = threading.Condition()
         self.version = 0
         self.closed = False
@@ -200,10 +202,11 @@ class QueryBroker:
             }
             self._log(line)
             query.answer, query.status, query.logged = value, "answered", line
+            self._accepted = {"query": query.id, "kind": query.kind, "proposed": line["proposed"]}
             self._notice = ""
             self._bump()
             self._cond.notify_all()
-            return {"ok": True, "query": query.id, "proposed": line["proposed"]}
+            return {"ok": True, **self._accepted}
 
     def snapshot(self) -> dict[str, Any]:
         """Everything the page shows, as JSON data."""
@@ -229,6 +232,7 @@ class QueryBroker:
                 "capped": self.capped,
                 "stopped": self.closed,
                 "notice": self._notice,
+                "accepted": None if self._accepted is None else dict(self._accepted),
             }
 
     def wait_for_change(self, version: int, timeout: float) -> int:

@@ -5,7 +5,8 @@ Routes (every one but the static files checks the token when the page is exposed
 * ``GET /``: the page (``hme/human/static/index.html``; its scripts and styles under ``/static/``).
 * ``GET /api/state``: everything the page shows (:meth:`hme.human.broker.QueryBroker.snapshot`).
 * ``GET /api/events``: the same, as server-sent events, one ``data:`` line per change.
-* ``POST /api/answer``: ``{"query": id, "answer": ...}``; 200 when accepted, else 400 (malformed), 403
+* ``POST /api/answer``: ``{"query": id, "answer": ...}``; 200 when accepted (with ``query``, ``kind`` and
+  ``proposed``, which the state then keeps as ``accepted``), else 400 (malformed), 403
   (bad token), 409 (the query is not open) or 422 (a choice the protocol does not allow), each with a
   ``detail`` that the page shows.
 

@@ -4,6 +4,9 @@ The trainer builds one :class:`HumanService` when the run config says ``partner.
 starts at the first training cycle (so ``hme eval`` of such a run serves nothing) and stops with the
 trainer. Files in the run directory: ``human_answers.jsonl`` (every answer a person gave) and, while a
 query is open, nothing else: a query open when the process dies is simply never answered by a person.
+While the run goes on, the service logs how many queries the person and the simulated partner answered,
+at a cycle's start, at most once every :data:`COUNTS_EVERY_S` seconds and only when a count changed (the
+epoch log line shows them too).
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from __future__ import annotations
 import logging
 import secrets
 import sys
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,6 +27,8 @@ if TYPE_CHECKING:
 
 ANSWER_LOG = "human_answers.jsonl"
 """The answer log, in the run directory."""
+COUNTS_EVERY_S = 60.0
+"""Least seconds between two log lines of the answer counts."""
 
 
 class HumanService:
@@ -31,15 +37,28 @@ class HumanService:
     Args:
         config: the run's ``partner`` section.
         run_dir: the run directory (the log goes there; None: no log, e.g. a trainer built by a test).
-        logger: where the page's address is announced (also printed on stderr).
+        logger: where the page's address (also printed on stderr) and the answer counts are logged.
+        clock: monotonic clock of the broker and of the counts' log (tests pass a fake one).
     """
 
-    def __init__(self, config: PartnerConfig, run_dir: Path | None, logger: logging.Logger) -> None:
+    def __init__(
+        self,
+        config: PartnerConfig,
+        run_dir: Path | None,
+        logger: logging.Logger,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.config = config
         self.logger = logger
+        self.clock = clock
         self.broker = QueryBroker(
-            config.wait_s, config.max_human_answers, None if run_dir is None else Path(run_dir) / ANSWER_LOG
+            config.wait_s,
+            config.max_human_answers,
+            None if run_dir is None else Path(run_dir) / ANSWER_LOG,
+            clock=clock,
         )
+        self._counts_logged: tuple[dict[str, int], float] | None = None
         self.token = None if is_loopback(config.host) else secrets.token_urlsafe(18)
         self.server: PageServer | None = None
 
@@ -65,9 +84,28 @@ class HumanService:
         print(message, file=sys.stderr, flush=True)
 
     def begin_cycle(self, agent: Mapping[str, Any] | None = None) -> None:
-        """Start serving if needed, renew the cycle's wait budget and show the agent's new knowledge."""
+        """Start serving if needed, renew the cycle's wait budget, show the agent's new knowledge, and log
+        the answer counts when they changed (at most every :data:`COUNTS_EVERY_S` seconds)."""
         self.start()
         self.broker.begin_cycle(agent)
+        self._log_counts()
+
+    def _log_counts(self) -> None:
+        counts, now = self.broker.counters(), self.clock()
+        if self._counts_logged is None:  # the counts at the start (a resumed run's, from its checkpoint)
+            self._counts_logged = counts, now
+            return
+        last, when = self._counts_logged
+        if counts == last or now - when < COUNTS_EVERY_S:
+            return
+        self._counts_logged = counts, now
+        self.logger.info(
+            "human partner: %d queries answered by the person (cap %d), %d by the simulated partner in "
+            "the person's place",
+            counts["human_answers"],
+            self.broker.max_human_answers,
+            counts["fallback_answers"],
+        )
 
     def close(self) -> None:
         """Close the queries and stop the server."""

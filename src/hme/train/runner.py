@@ -67,6 +67,8 @@ PROGRESS_KEYS: tuple[tuple[str, str], ...] = (
     ("known_goals", "goals in the agent's memory"),
     ("coverage", "maze: share of the cells known"),
     ("social_fraction", "share of the episodes so far that were social"),
+    ("human_answers", "--partner human: queries the person answered so far"),
+    ("fallback_answers", "--partner human: queries the simulated partner answered in the person's place"),
 )
 
 
@@ -350,7 +352,7 @@ class _EpochLoop:
         self.last_row: dict[str, float] = {}
         self.cycle: tuple[int, int, str] | None = None  # (done, total, unit) of the running epoch
         self._started: tuple[float, int] | None = None  # (time, epoch) when this session's training began
-        self._legend_logged = False
+        self._explained: set[str] = set()  # progress fields the log has said the meaning of
 
     def wall_s(self) -> float:
         return self.wall_before + (time.perf_counter() - self.session_start)
@@ -383,7 +385,7 @@ class _EpochLoop:
             )
             return
         self._started = (time.perf_counter(), self.epoch)
-        self._log_legend_once()
+        self._log_legend()
         if not progress:
             self._train_until_done(None)
             return
@@ -426,7 +428,7 @@ class _EpochLoop:
                     f"train_epoch() and evaluate() both returned {', '.join(both)}; keys must differ"
                 )
             self._record(epoch, train, evaluation)
-            self._log_legend_once()
+            self._log_legend()
             if on_epoch is not None:
                 on_epoch()
 
@@ -485,20 +487,25 @@ class _EpochLoop:
             },
         )
 
-    def _log_legend_once(self) -> None:
-        """Say once per session what the progress line's fields are, as soon as the rows have them."""
-        shown = [(key, meaning) for key, meaning in PROGRESS_KEYS if key in self.last_row]
-        if self._legend_logged or not shown:
+    def _log_legend(self) -> None:
+        """Say what the progress line's fields are: once per session all that the rows have, then each
+        field that appears later (the training columns, such as ``social_fraction`` or a human partner's
+        counts, join the evaluation's after the first epoch)."""
+        new = [(key, meaning) for key, meaning in PROGRESS_KEYS if key in self.last_row]
+        new = [(key, meaning) for key, meaning in new if key not in self._explained]
+        if not new:
             return
-        self._legend_logged = True
-        fields = [
-            "epoch done/budget",
-            "cycle k/n of the running epoch",
-            "ETA: time left for the budget at this session's pace",
-            "episodes so far",
-            *(f"{key}: {meaning}" for key, meaning in shown),
-        ]
-        self.logger.info("progress fields: %s", "; ".join(fields))
+        first = not self._explained
+        self._explained.update(key for key, _ in new)
+        fields = [f"{key}: {meaning}" for key, meaning in new]
+        if first:
+            fields[:0] = [
+                "epoch done/budget",
+                "cycle k/n of the running epoch",
+                "ETA: time left for the budget at this session's pace",
+                "episodes so far",
+            ]
+        self.logger.info("%s: %s", "progress fields" if first else "progress fields added", "; ".join(fields))
 
     def _cycle_fraction(self) -> float:
         """The share of the running epoch's cycles done (0 outside an epoch and during a warm-up)."""

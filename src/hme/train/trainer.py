@@ -118,7 +118,7 @@ class Trainer(Protocol):
     :meth:`train_epoch` and :meth:`evaluate` must be disjoint and must not include ``epoch`` or
     ``wall_s`` (the runner's). Keys the progress line shows when present: those of
     :data:`hme.train.runner.PROGRESS_KEYS` (``global_sr``, ``global_sr_nontrivial``, ``known_goals``,
-    ``coverage``, ``social_fraction``).
+    ``coverage``, ``social_fraction``; ``human_answers``, ``fallback_answers`` with a human partner).
 
     Optional: a trainer with an ``on_cycle`` attribute (a :data:`CycleCallback` or None, None at
     construction) calls it after each cycle of :meth:`train_epoch`; the runner sets it to advance the

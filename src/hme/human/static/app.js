@@ -13,6 +13,9 @@ const page = {
   chain: [],
   deadline: null,
   sending: false,
+  accepted: null, // the last answer the run accepted: {query, kind, proposed}
+  acceptedSeen: null, // the id of the last one the run's state reported
+  captions: new Map(), // Fetch: configuration code -> its text, to name an accepted answer
 };
 
 function $(id) { return document.getElementById(id); }
@@ -52,14 +55,60 @@ async function submit(answer) {
     if (!response.ok) {
       $("error").textContent = "Refused (" + response.status + "): " + (body.detail || response.statusText);
     } else {
-      $("notice").textContent = "Sent: " + JSON.stringify(body.proposed) + ". Thank you!";
+      page.accepted = { query: body.query, kind: body.kind, proposed: body.proposed };
       page.chain = [];
+      render();
     }
   } catch (err) {
     $("error").textContent = "Could not reach the run: " + err;
   } finally {
     page.sending = false;
   }
+}
+
+// The run's confirmation: the last accepted answer stays shown, also once the next query has opened.
+function answerText(accepted) {
+  const proposed = accepted.proposed;
+  if (Array.isArray(proposed)) return "the beyond chain " + proposed.join(" → ");
+  const maze = page.state && page.state.world && page.state.world.kind === "maze";
+  const caption = page.captions.get(String(proposed));
+  const what = maze ? "cell " + proposed : caption ? "“" + caption + "”" : "configuration " + proposed;
+  return what + " as the " + accepted.kind + " goal";
+}
+
+function renderAccepted() {
+  const accepted = page.accepted;
+  $("accepted").hidden = !accepted;
+  document.body.dataset.accepted = accepted ? accepted.query : "";
+  if (accepted) {
+    $("accepted").textContent = "✓ Accepted by the run: " + answerText(accepted) + " (query " + accepted.query + ").";
+  }
+}
+
+function showWhy(text) {
+  $("why").hidden = !text;
+  $("why").textContent = text || "";
+}
+
+function cellList(cells) {
+  const names = cells.map(String);
+  return names.length === 1 ? names[0] : names.slice(0, -1).join(", ") + " and " + names[names.length - 1];
+}
+
+// Known cells among the next beyond cells, and why the partner offers them.
+function knownBeyondReason(state, offered) {
+  const known = new Set((state.agent && state.agent.known) || []);
+  const knownOffered = offered.filter((cell) => known.has(cell));
+  if (!knownOffered.length) return "";
+  const rule = "the partner's walk leaves out only the cells the agent has already reached in one go from " +
+    "the frontier, cell " + state.query.frontier + " (the authors' rule), so ";
+  if (knownOffered.length === offered.length) {
+    return (offered.length === 1 ? "The only cell you can click next (" : "Every cell you can click next (") +
+      cellList(offered) + ") is already known to the agent: " + rule + "these are consolidation goals.";
+  }
+  return (knownOffered.length === 1 ? "Cell " : "Cells ") + cellList(knownOffered) +
+    (knownOffered.length === 1 ? " is" : " are") + " already known to the agent (coloured) and still offered: " +
+    rule + "known cells come as consolidation goals.";
 }
 
 // ------------------------------------------------------------------------------------------------- maze
@@ -292,8 +341,11 @@ function renderFetch(state) {
   if (query) {
     $("choices-title").textContent = query.kind === "frontier"
       ? "Choose a frontier configuration (one the agent has reached)"
-      : "Choose a configuration just beyond (one step from where the agent is)";
+      : query.consolidation
+        ? "Every configuration one step from here is already reached: choose one to consolidate"
+        : "Choose a configuration just beyond (one step from where the agent is, not reached yet)";
     for (const option of query.options) {
+      page.captions.set(String(option.code), option.text);
       const card = configurationCard(option, n, ["option"]);
       card.addEventListener("click", () => submit(option.code));
       list.appendChild(card);
@@ -314,6 +366,7 @@ function renderFetch(state) {
 function renderQuestion(state) {
   const query = state.query;
   const controls = $("controls");
+  showWhy("");
   if (!query) {
     $("prompt").textContent = state.stopped ? "The run has stopped." : "Waiting for the agent to ask…";
     $("hint").textContent = state.capped
@@ -335,9 +388,13 @@ function renderQuestion(state) {
   }
   if (!maze) {
     $("prompt").textContent = "The agent reached the frontier. Pick a goal just beyond it.";
-    $("hint").textContent = query.consolidation
-      ? "Every next step is known already: pick one to consolidate."
-      : "Click one of the configurations outlined in green (" + query.options.length + " allowed).";
+    $("hint").textContent = "Click one of the configurations outlined in green (" + query.options.length +
+      " allowed).";
+    if (query.consolidation) {
+      showWhy("Every configuration one step from where the agent is (in the partner's goal space) has " +
+        "already been reached, so the partner offers them all: these are consolidation goals, practice " +
+        "on what the agent can already do.");
+    }
     controls.hidden = true;
     return;
   }
@@ -347,6 +404,7 @@ function renderQuestion(state) {
     ? "The chain is complete (" + page.chain.length + " cells): send it."
     : "Click the next cell (outlined in green); " + (query.length - page.chain.length) +
       " more at most. The chain ends when it has " + query.length + " cells or no cell fits.";
+  showWhy(complete ? "" : knownBeyondReason(state, beyondOptions(state.world, query, page.chain)));
   controls.hidden = false;
   $("send").disabled = !complete;
   $("undo").disabled = page.chain.length === 0;
@@ -364,9 +422,9 @@ function render() {
   if (!state) return;
   renderCounters(state);
   renderQuestion(state);
-  if (!state.world || !state.world.kind) return;
-  if (state.world.kind === "maze") renderMaze(state);
-  else renderFetch(state);
+  if (state.world && state.world.kind === "maze") renderMaze(state);
+  else if (state.world && state.world.kind) renderFetch(state);
+  renderAccepted(); // after renderFetch, which learns the captions of the configurations
 }
 
 function tick() {
@@ -388,6 +446,10 @@ function receive(state) {
     if (id) { $("error").textContent = ""; $("notice").textContent = ""; }
   }
   page.deadline = query ? Date.now() + query.seconds_left * 1000 : null;
+  if (state.accepted && state.accepted.query !== page.acceptedSeen) {
+    page.accepted = state.accepted; // accepted by the run, also when answered from another page
+    page.acceptedSeen = state.accepted.query;
+  }
   page.state = state;
   document.body.dataset.query = id || "";
   document.body.dataset.kind = query ? query.kind : "";
