@@ -26,6 +26,15 @@ from hme.semantics.layout import configuration_dim, incremental_reward, layout
 
 torch.set_num_threads(1)
 STEPS = 300
+QUERY_ATOL = 64 * float(np.finfo(np.float32).eps)
+"""How far two float32 evaluations of the same competences may differ when they take other code paths
+(chunks of 4 rows against 11, a tiled against an expanded start): the matrix kernels pick their blocking,
+hence the order of every sum, from the row count and the CPU's vector width, and a sum of w float32
+terms in another order may differ by up to about w ulps of its magnitude. Over the estimator's layers
+(widths of 16 here) that stays well under 64 ulps of the output scale, [0, 1] (measured: at most 2 ulps
+on an AVX-512 CPU, a relative 2.4e-6 on an AVX2 one). Absolute, not relative: the 'reward'
+target's competence can be ~0, where a relative tolerance means nothing. A chunking bug (a wrong row
+offset) moves values by ~0.1."""
 
 
 def _random_configurations(rng: np.random.Generator, n: int, n_blocks: int) -> np.ndarray:
@@ -84,12 +93,13 @@ def test_queries_are_batched_chunked_and_in_unit_interval(monkeypatch: pytest.Mo
         estimator = build_competence_estimator(12, CompetenceConfig(target=target, hidden=16), seed=3)
         whole = estimator.competence(goals, start)
         monkeypatch.setattr("hme.agent.competence.QUERY_CHUNK", 4)
-        np.testing.assert_allclose(estimator.competence(goals, start), whole, rtol=1e-6)
+        np.testing.assert_allclose(estimator.competence(goals, start), whole, rtol=0, atol=QUERY_ATOL)
         monkeypatch.undo()
         raw = estimator(
             torch.as_tensor(np.tile(start, (11, 1)), dtype=torch.float32), torch.as_tensor(goals).float()
         )
-        np.testing.assert_allclose(whole, estimator.to_competence(raw).detach().numpy(), rtol=1e-6)
+        direct = estimator.to_competence(raw).detach().numpy()
+        np.testing.assert_allclose(whole, direct, rtol=0, atol=QUERY_ATOL)
         assert whole.shape == (11,) and ((whole >= 0) & (whole <= 1)).all()
     with pytest.raises(ValueError, match=r"goals must have shape \(G, 12\)"):
         estimator.competence(goals[:, :5], start)

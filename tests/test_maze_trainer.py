@@ -91,15 +91,24 @@ def test_state_dict_restores_the_trainer_exactly() -> None:
 
 
 def test_internalization_flag_turns_failed_beyond_goals_into_known_goals() -> None:
+    """An agent that never moves fails every beyond goal, whatever the seed and the CPU: the first cell of
+    each beyond chain from the start is one of the start's neighbours, so exactly those become known
+    goals, told and never reached, and internalization episodes pursue them. (With a learning policy,
+    whether a beyond goal fails within a few epochs depends on the trajectory, hence on the CPU's float
+    kernels.)"""
     options = [*TINY, "trainer.internalization=true", "trainer.query_probability=0.5"]
     trainer = build("maze-four-rooms-p100", "tiny", options, seed=2)
+    trainer._policy = lambda obs, achieved, goal, deterministic: np.zeros((len(obs), 2), np.float32)
     metrics = {}
     for epoch in (1, 2, 3):
         metrics = trainer.train_epoch(epoch)
-    assert metrics["beyond_failures"] > 0
-    assert metrics["internalized_goals"] > 0  # told, never reached: known goals beyond the graph
+    start = trainer.layout.start_cell
+    memory = trainer.memory
+    internalized = {key for key, flag in zip(memory.keys, memory.internalized, strict=True) if flag}
+    assert internalized == set(trainer.layout.cell_graph.neighbors(start))  # told, never reached
+    assert metrics["beyond_failures"] >= metrics["internalized_goals"] == len(internalized)
     assert metrics["internalization_episodes"] > 0
-    assert trainer.evaluate()["known_goals"] >= trainer.graph.n_nodes
+    assert trainer.graph.n_nodes == 1 and trainer.evaluate()["known_goals"] == 1 + len(internalized)
     assert "internalized_goals" not in build("maze-four-rooms-p100", "tiny", TINY).train_epoch(1)
 
 
