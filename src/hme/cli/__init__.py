@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hme.cli.goal_commands",
     "hme.cli.env_commands",
     "hme.cli.demo_command",
+    "hme.cli.fingerprint_command",
 )
 
 
