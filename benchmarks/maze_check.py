@@ -115,6 +115,8 @@ def transfer_check(run_dir: Path) -> dict[str, float]:
 
 
 def write_results(root: Path, runs, walls, total_wall, loads, verdict, transfer) -> None:
+    from hme.fingerprint import cpu_model, machine_fingerprint
+
     RESULTS.mkdir(parents=True, exist_ok=True)
     with open(RESULTS / "maze_check.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
@@ -156,7 +158,7 @@ def write_results(root: Path, runs, walls, total_wall, loads, verdict, transfer)
         "total_wall_s": total_wall,
         "loadavg": loads,
         "pass": all_pass,
-        "machine": f"{platform.machine()} {os.cpu_count()} cores",
+        "machine": f"{platform.machine()} {cpu_model()} {os.cpu_count()} cores",
     }
     (RESULTS / "maze_check.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
     lines = [
@@ -164,8 +166,10 @@ def write_results(root: Path, runs, walls, total_wall, loads, verdict, transfer)
         "",
         "Command: `python benchmarks/maze_check.py` (presets `maze-four-rooms-p0` / `maze-four-rooms-p10`, "
         "scale paper, numpy backend, two runs at a time).",
-        f"Machine: {os.cpu_count()}-core CPU shared with other jobs; /proc/loadavg before / after: "
-        f"`{loads[0]}` / `{loads[1]}`.",
+        f"Machine: {platform.machine()}, {cpu_model()}, {os.cpu_count()} cores, shared with other jobs; "
+        f"/proc/loadavg before / after: `{loads[0]}` / `{loads[1]}`; machine fingerprint "
+        f"`{machine_fingerprint()}` (`hme fingerprint`: the rows repeat bit for bit on machines with the "
+        "same one; elsewhere the verdict over seeds is what carries over).",
         f"Total wall time for the six runs: **{total_wall / 60:.1f} min**; per run: "
         + ", ".join(f"p={p} s{s} {w:.0f} s" for (p, s), w in sorted(walls.items()))
         + ".",
