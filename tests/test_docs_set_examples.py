@@ -1,0 +1,80 @@
+"""Every ``--set`` of the README, docs/ and benchmarks/ parses, and documented error output is what prints."""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hme.experiments.config import ConfigError
+from hme.experiments.presets import resolve
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCUMENTS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "benchmarks").rglob("*.md")])
+SET_OPTION = re.compile(r"--set[ =]+([A-Za-z_][\w.]*)=(\[[^\]]*\]|[^\s`\"',;)]+)")
+PLACEHOLDER = re.compile(r"^[A-Z]$")  # `trainer.physics_threads=N`: the key is checked with a number
+PRESETS = ("individual", "maze-four-rooms-p10")  # one of each trainer kind
+
+
+def documented_overrides() -> list[tuple[str, str]]:
+    """(where, ``key=value``) for every ``--set`` written in the documents."""
+    found = []
+    for path in DOCUMENTS:
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if line.startswith("$ "):  # a documented session: its exact output is checked below
+                continue
+            for key, value in SET_OPTION.findall(line):
+                if key == "key.sub":  # the syntax itself
+                    continue
+                value = "2" if PLACEHOLDER.match(value) else value.rstrip(".:")
+                found.append((f"{path.relative_to(ROOT)}:{number}", f"{key}={value}"))
+    return found
+
+
+def test_the_documents_hold_set_examples() -> None:
+    assert len(documented_overrides()) >= 30
+
+
+@pytest.mark.parametrize(("where", "override"), documented_overrides())
+def test_every_documented_set_parses(where: str, override: str) -> None:
+    errors = []
+    for preset in PRESETS:
+        try:
+            resolve(preset, "tiny", [override])
+            return
+        except ConfigError as err:
+            errors.append(f"{preset}: {err}")
+    pytest.fail(f"{where}: --set {override} is refused by every trainer kind:\n" + "\n".join(errors))
+
+
+def documented_sessions() -> list[tuple[str, str, str]]:
+    """(where, command, expected output) of each fenced block that starts with ``$ hme ...``."""
+    sessions = []
+    for path in DOCUMENTS:
+        text = path.read_text()
+        for match in re.finditer(r"```[a-z]*\n\$ (hme [^\n]+)\n(.*?)```", text, flags=re.S):
+            line = text[: match.start()].count("\n") + 1
+            sessions.append((f"{path.relative_to(ROOT)}:{line}", match.group(1), match.group(2).strip()))
+    return sessions
+
+
+def test_the_documents_hold_error_sessions() -> None:
+    assert documented_sessions()
+
+
+@pytest.mark.parametrize(("where", "command", "expected"), documented_sessions())
+def test_documented_output_is_what_the_command_prints(where: str, command: str, expected: str) -> None:
+    argv = shlex.split(command)[1:]
+    result = subprocess.run(
+        [sys.executable, "-c", "from hme.cli import main; main()", *argv],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=ROOT,
+    )
+    printed = (result.stdout + result.stderr).strip()
+    assert printed == expected, f"{where}: `{command}` printed\n{printed}"
