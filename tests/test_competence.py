@@ -154,7 +154,8 @@ def test_trains_as_a_sac_auxiliary_and_checkpoints() -> None:
 def test_learns_to_separate_easy_from_impossible_goals(target: str) -> None:
     """Synthetic rollouts from the coplanar start: coplanar goals (C1, C2) are reached 90 % of the time,
     goals with two blocks above each other never; the estimator must rank every easy goal above every
-    impossible one and put them on either side of 0.5."""
+    impossible one and put them on either side of 0.5 (measured over 4 draws of data and initialisation:
+    easy goals at least 0.74, impossible ones at most 0.36, for either target)."""
     n_blocks = 3
     rng = np.random.default_rng(5)
     classes = evaluation_classes(n_blocks)

@@ -132,8 +132,10 @@ def test_presets_cover_the_paper_and_reject_other_names() -> None:
 # Check M1 in small (Four Rooms, p = 0.1 vs p = 0, one seed): 32 chains of short cycles (more
 # social draws and graph updates per mini-episode) and a smaller network, so that both runs take under a
 # minute. Without the partner the agent stays around the first room (the full check allows its doorways
-# and one cell past each, 13 of 40 cells; 15 here); with it the agent gets well beyond (measured on this
-# seed: 0.300 vs 0.550).
+# and one cell past each, 13 of 40 cells; 15 here); with it the agent gets well beyond. The test runs seed
+# 0; the thresholds hold with a margin of 2-5 cells over seeds and CPU kernels (measured coverage without
+# vs with the partner: seeds 0, 1, 2: 0.300 vs 0.550, 0.325 vs 0.600, 0.300 vs 0.525; seed 0 with MKL
+# restricted to AVX2, another trajectory: 0.275 vs 0.575).
 LEARN = [
     "trainer.chains=32",
     "trainer.rollouts_per_cycle=5",

@@ -75,7 +75,11 @@ def _train_point_mass(
 
 @pytest.mark.slow
 def test_flat_sac_her_learns_point_mass_reach() -> None:
-    """800 updates reach ~1.0 success (untrained ~0.01); without relabelling the same budget stays near 0."""
+    """800 updates reach ~1.0 success (untrained ~0.01); without relabelling the same budget stays near 0.
+
+    Seed 0 runs; the thresholds hold with wide margins over seeds (measured, seeds 0, 1, 2: trained 0.97,
+    0.98, 0.98; without relabelling 0.008, 0.016, 0.0; action gap 0.008 -> 0.73, 0.023 -> 0.65,
+    0.002 -> 0.73), so another CPU's rounding cannot flip them."""
     gaps: list[float] = []
     untrained, trained = _train_point_mass(k=4, gaps=gaps)
     assert untrained < 0.1
