@@ -74,10 +74,13 @@ def test_reruns_give_the_recorded_rows(tmp_path: Path) -> None:
     recorded_machine = json.loads(FINGERPRINT.read_text())
     here = describe()
     if here["fingerprint"] != recorded_machine["fingerprint"]:
+        parts = recorded_machine.get("parts", {})
+        differ = [name for name, digest in here["parts"].items() if parts.get(name) != digest]
         pytest.skip(
             f"the recorded rows come from machine fingerprint {_summary(recorded_machine)}; this machine's "
-            f"is {_summary(here)}. Rows are bit-identical only on the same machine type and library "
-            "versions; elsewhere statistics over seeds carry over, not rows (docs/running.md)"
+            f"is {_summary(here)}, with other bits in its {', '.join(differ)} part. Rows are bit-identical "
+            "only on the same machine type and library versions; elsewhere statistics over seeds carry "
+            "over, not rows (docs/running.md)"
         )
     # both runs at once, one process each: running beside another process changes nothing in the rows
     processes = {}
