@@ -2,6 +2,9 @@
 trainer tests."""
 
 import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 SMALL_FETCH = [
     "trainer.worlds=2",
@@ -40,3 +43,15 @@ def comparable_rows(rows: list[dict[str, float]]) -> list[dict[str, float]]:
         }
         for row in rows
     ]
+
+
+def run_whole_and_split(config: Callable[[int], Any], root: Path) -> tuple[Any, Path]:
+    """A run of ``config(2)`` in one go and one of ``config(1)`` resumed to 2 epochs: the finished whole
+    run's result and the resumed run's directory (the resume tests compare their rows)."""
+    from hme.train.runner import resume_config, run
+
+    whole = run(config(2), root / "whole", progress=False)
+    split = root / "split"
+    run(config(1), split, progress=False)
+    run(resume_config(split, epochs=2), split, resume=True, progress=False)
+    return whole, split

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from fetch_settings import SMALL_FETCH, comparable_rows
+from fetch_settings import SMALL_FETCH, comparable_rows, run_whole_and_split
 from hme.envs.fetch_manipulate import FetchManipulateEnv
 from hme.envs.scripted import run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
@@ -25,7 +25,7 @@ from hme.train.discoveries import read_discoveries
 from hme.train.fetch_diagnostics import block_positions, held_blocks, lifted, tilted
 from hme.train.fetch_starts import COPLANAR, HELD, STACK, StartSampler, StartsConfig
 from hme.train.run_dir import read_metrics
-from hme.train.runner import resume_config, run
+from hme.train.runner import run
 
 
 def _arranged(n_blocks: int, worlds: int, config: StartsConfig, seed: int = 0):
@@ -197,10 +197,7 @@ def _starts_config(epochs: int, *extra: str):
 
 def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) -> None:
     """The start RNG and the replay's strata survive a checkpoint: 2 epochs == 1 + resume + 1."""
-    whole = run(_starts_config(2), tmp_path / "whole", progress=False)
-    split = tmp_path / "split"
-    run(_starts_config(1), split, progress=False)
-    run(resume_config(split, epochs=2), split, resume=True, progress=False)
+    whole, split = run_whole_and_split(_starts_config, tmp_path)
     rows = read_metrics(whole.paths.metrics)
     assert comparable_rows(read_metrics(split / "metrics.csv")) == comparable_rows(rows)
     assert (split / "discoveries.csv").read_text() == (whole.paths.root / "discoveries.csv").read_text()

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fetch_settings import SMALL_HME, comparable_rows
+from fetch_settings import SMALL_HME, comparable_rows, run_whole_and_split
 from hme.experiments.presets import resolve
 from hme.train.run_dir import read_metrics
-from hme.train.runner import resume_config, run
+from hme.train.runner import run
 
 SMALL = SMALL_HME
 
@@ -154,10 +154,7 @@ def test_internalization_in_runs(tmp_path: Path) -> None:
 def test_resume_with_social_episodes_and_active_queries(preset: str, tmp_path: Path) -> None:
     """2 epochs in one go == 1 epoch + resume + 1 epoch, with the competence net, the LP tracker, the
     partner and the decision generator in the checkpoint."""
-    whole = run(_config(preset, 2), tmp_path / "whole", progress=False)
-    split_dir = tmp_path / "split"
-    run(_config(preset, 1), split_dir, progress=False)
-    run(resume_config(split_dir, epochs=2), split_dir, resume=True, progress=False)
+    whole, split_dir = run_whole_and_split(lambda epochs: _config(preset, epochs), tmp_path)
     rows_whole = read_metrics(whole.paths.metrics)
     assert _comparable(read_metrics(split_dir / "metrics.csv")) == _comparable(rows_whole)
     last = rows_whole[-1]

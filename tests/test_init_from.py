@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from fetch_settings import SMALL_FETCH, comparable_rows
+from fetch_settings import SMALL_FETCH, comparable_rows, run_whole_and_split
 from hme.experiments.config import ConfigError
 from hme.experiments.presets import resolve
 from hme.rl.normalizer import RunningNormalizer, map_object_statistics
 from hme.train.run_dir import load_checkpoint, read_metrics
-from hme.train.runner import resume_config, run
+from hme.train.runner import run
 
 
 def _source(tmp_path: Path) -> Path:
@@ -43,10 +43,7 @@ def test_a_three_block_run_starts_from_a_two_block_run(tmp_path: Path) -> None:
     row = read_metrics(start.paths.metrics)[0]
     assert row["env_steps"] == source_state["counters"]["env_steps"] > 0  # the source's steps count
     # the run goes on from there, and resumes from its own checkpoints
-    whole = run(_target(source, 2), tmp_path / "whole", progress=False)
-    split = tmp_path / "split"
-    run(_target(source, 1), split, progress=False)
-    run(resume_config(split, epochs=2), split, resume=True, progress=False)
+    whole, split = run_whole_and_split(lambda epochs: _target(source, epochs), tmp_path)
     rows = read_metrics(whole.paths.metrics)
     assert comparable_rows(read_metrics(split / "metrics.csv")) == comparable_rows(rows)
     assert rows[-1]["env_steps"] > row["env_steps"]

@@ -65,10 +65,8 @@ def tilted(observations: np.ndarray, achieved: np.ndarray, n_blocks: int) -> np.
     z = block_positions(observations, n_blocks)[..., 2]
     off_table = z > ON_TABLE_Z
     above = achieved[..., lay.n_close : lay.n_close + lay.n_above] > 0  # (K, T+1, n_above)
-    upper = lay.above_pair_array[:, 0]
-    on_block = np.zeros(z.shape, dtype=bool)
-    for block in range(n_blocks):  # N <= 5 columns, each vectorised over rollouts and steps
-        on_block[..., block] = above[..., upper == block].any(axis=-1)
+    is_upper = lay.above_pair_array[:, 0][:, None] == np.arange(n_blocks)  # (n_above, N)
+    on_block = (above[..., :, None] & is_upper).any(axis=-2)  # (K, T+1, N): above some block
     low = z < BLOCK_REST_Z + LIFT_HEIGHT
     spurious = off_table & low & ~on_block & ~held_blocks(observations, n_blocks)
     return spurious.any(axis=(1, 2))

@@ -20,6 +20,7 @@ become known goals (and stepping stones the partner sees) or only those of copla
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -78,16 +79,16 @@ class StartsConfig(BaseModel):
             )
 
 
+@dataclass(frozen=True)
 class StartDraw:
     """What :meth:`StartSampler.draw` chose for the worlds it was given (aligned with them)."""
 
-    def __init__(self, kinds: np.ndarray, held_blocks: np.ndarray, orders: np.ndarray) -> None:
-        self.kinds = kinds
-        """(n,) int8 start type of each world."""
-        self.held_blocks = held_blocks
-        """(n,) the block each held start holds (-1 elsewhere)."""
-        self.orders = orders
-        """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
+    kinds: np.ndarray
+    """(n,) int8 start type of each world."""
+    held_blocks: np.ndarray
+    """(n,) the block each held start holds (-1 elsewhere)."""
+    orders: np.ndarray
+    """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
 
 
 class StartSampler:

@@ -615,8 +615,6 @@ class FetchTrainer:
                 agent_state["obs_normalizer"], BODY_DIM, BLOCK_DIM, theirs.n_blocks, self.settings.n_blocks
             )
         )
-        if self._parallel is not None:
-            self._parallel.invalidate()
         env_steps = int(source.trainer_state["counters"]["env_steps"])
         self.counters["env_steps"] = env_steps
         return {"env_steps": env_steps}
