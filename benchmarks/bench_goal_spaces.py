@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hme.goals import SimulatedSocialPartner, generate_goal_space, goal_space_names, load_goal_space
+from hme.goals import generate_goal_space, goal_space_names, load_goal_space
+from hme.partners.simulated import SimulatedSocialPartner
 from hme.semantics.configuration import Configuration
 
 

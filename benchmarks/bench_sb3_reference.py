@@ -15,7 +15,7 @@ goal-env wrapper:
   (train_freq * n_envs)`` in SB3's terms; by default that of the ``individual`` tiny preset.
 
 Every ``--eval-every`` env steps the deterministic SB3 policy is scored by
-``hme.train.fetch_eval.Evaluator.evaluate_classes`` with an empty semantic graph and goal memory. Protocol
+``hme.fetch.evaluation.Evaluator.evaluate_classes`` with an empty semantic graph and goal memory. Protocol
 ``planner`` (default, the learner's default evaluation): with an empty graph every goal gets one direct
 rollout of ``--rollout-length`` steps and succeeds when the configuration at its end equals the goal.
 Protocol ``direct``: the goal for ``--rollout-length`` steps with early stop (success = matched at any step,
@@ -56,7 +56,7 @@ import numpy as np
 if TYPE_CHECKING:
     from stable_baselines3 import SAC
 
-    from hme.train.fetch_eval import Evaluator
+    from hme.fetch.evaluation import Evaluator
 
 SB3_MISSING = 'stable-baselines3 is not installed; run: pip install "help-me-explore[bench]"'
 METRIC_PREFIXES = ("sr/", "sr_nontrivial/")
@@ -130,7 +130,7 @@ class ConfigurationGoalEnv(gymnasium.Wrapper):
 def tiny_preset_defaults() -> dict[str, float]:
     """What the ``individual`` tiny preset uses, so that a default run matches it: UTD (transitions per
     env step), warm-up env steps, replay size, env steps of one epoch (one evaluation) and of the run."""
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
 
     config = resolve("individual", "tiny")
     trainer = config.trainer
@@ -185,7 +185,7 @@ def make_vec_env(args: argparse.Namespace) -> Any:
 def make_evaluator(args: argparse.Namespace) -> Evaluator:
     """The package's class evaluator on its own vector env (one physics thread)."""
     from hme.envs.vector import FetchManipulateVectorEnv
-    from hme.train.fetch_eval import EvalSettings, Evaluator
+    from hme.fetch.evaluation import EvalSettings, Evaluator
 
     settings = EvalSettings(
         protocol=args.protocol,
@@ -208,8 +208,8 @@ def evaluate(model: SAC, evaluator: Evaluator, n_blocks: int, rng: np.random.Gen
     """``sr/<class>``, ``sr_nontrivial/<class>`` and their global means of SB3's deterministic policy."""
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
+    from hme.fetch.episodes import Profile
     from hme.semantics.layout import layout
-    from hme.train.fetch_episodes import Profile
 
     def act(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         batch = {

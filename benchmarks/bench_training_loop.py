@@ -1,6 +1,6 @@
 """End-to-end throughput of the Fetch training loop: env steps/s, updates/s and the per-phase profile.
 
-Runs the real trainer (:class:`hme.train.fetch_trainer.FetchTrainer`) of a preset for a few cycles and reports
+Runs the real trainer (:class:`hme.fetch.trainer.FetchTrainer`) of a preset for a few cycles and reports
 where the time goes: ``physics`` (vector-env steps and resets), ``inference`` (one batched actor call per
 step), ``updates`` (SAC + multi-criteria HER sampling) and ``bookkeeping`` (goal memory, graph, replay,
 normaliser, planning). Modes, all measured in the same run:
@@ -8,7 +8,7 @@ normaliser, planning). Modes, all measured in the same run:
 * ``sequential``: ``trainer.loop=sequential``, physics on ``--physics-threads`` threads of the vector env's
   pool, then the learner (one torch thread); the per-phase times are the phases measured alone.
 * ``overlapped`` (``--loops sequential overlapped``): ``trainer.loop=overlapped``, collection in a second
-  thread beside the updates (:mod:`hme.train.overlap`). Reports the wall time per cycle against the longer
+  thread beside the updates (:mod:`hme.fetch.overlap`). Reports the wall time per cycle against the longer
   phase of the sequential run of the same settings (``cycle_over_longer_phase``) and the cores the process
   used on average (process CPU time / wall time, every thread counted).
 * ``learners`` (``--learners 1 2``): each loop again with ``trainer.learners`` data-parallel learner
@@ -59,8 +59,8 @@ from typing import Any
 
 
 def _trainer(preset: str, scale: str, overrides: list[str], seed: int) -> Any:
-    from hme.experiments.presets import resolve
-    from hme.train.fetch_trainer import FetchTrainer
+    from hme.config.presets import resolve
+    from hme.fetch.trainer import FetchTrainer
     from hme.train.trainer import TrainerContext
 
     config = resolve(preset, scale, overrides, seed=seed, epochs=1)
@@ -191,7 +191,7 @@ def _phase_worker(preset: str, scale: str, overrides: list[str], cycles: int, ph
         trainer.memory,
         trainer.graph,
         trainer.collect_rng,
-        trainer._store,
+        trainer.store,
         trainer.profile,
     )
     start = time.perf_counter()
@@ -203,7 +203,7 @@ def _phase_worker(preset: str, scale: str, overrides: list[str], cycles: int, ph
                 trainer.memory,
                 trainer.graph,
                 trainer.collect_rng,
-                trainer._store,
+                trainer.store,
                 trainer.profile,
             )
         else:
@@ -273,7 +273,7 @@ def collection(
 
     def store(rollout: Any) -> None:
         taken.append(rollout.action)
-        trainer._store(rollout)
+        trainer.store(rollout)
 
     def run_collect() -> None:
         taken.clear()
@@ -489,7 +489,7 @@ def main() -> None:
 
     import torch
 
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
 
     torch.set_num_threads(1)
     results: dict[str, Any] = {

@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:
-    from hme.experiments.config import RunConfig
+    from hme.config.run import RunConfig
     from hme.rl.her import TransitionBatch
 
 N_BLOCKS = 2
@@ -104,7 +104,7 @@ def rollout() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def tiny_config() -> RunConfig:
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
 
     return resolve("individual", "tiny", seed=0, epochs=1, device="cpu")
 
@@ -132,11 +132,11 @@ def fixed_batch(obs_dim: int, goal_dim: int, rng: np.random.Generator) -> Transi
 def probe() -> dict[str, str]:
     """Hash of every part, in the order of the module docstring."""
     from hme.envs.fetch_core import ACTION_DIM, observation_dim
+    from hme.fetch.trainer import build_agent
     from hme.rl.her import MultiCriteriaRelabeler
     from hme.rl.normalizer import RunningNormalizer
     from hme.rl.replay import RolloutReplay
     from hme.semantics.layout import layout
-    from hme.train.fetch_trainer import build_agent
 
     torch.set_num_threads(1)
     out: dict[str, str] = {}

@@ -2,7 +2,7 @@
 
 Starts ``hme train --preset maze-four-rooms-p10 --partner human`` as a subprocess, opens the printed address
 in headless Chromium (Debian's ``/usr/bin/chromium`` and ``/usr/bin/chromedriver``, Selenium offline) and
-answers every query the page shows with the simulated partner's rule (``hme.goals.maze_partner``):
+answers every query the page shows with the simulated partner's rule (``hme.partners.maze``):
 
 * frontier query: a cell drawn uniformly among the cells the page offers (the partner's reachable
   stepping stones, else its reachable terminal nodes);
@@ -371,7 +371,7 @@ def write_results(
         "",
         "and answers every query in headless Chromium (Debian's `/usr/bin/chromium` through "
         "`/usr/bin/chromedriver`, Selenium offline). The browser follows the simulated partner's rule "
-        "(`hme.goals.maze_partner.MazeSocialPartner`): a frontier cell drawn uniformly among the cells the "
+        "(`hme.partners.maze.MazeSocialPartner`): a frontier cell drawn uniformly among the cells the "
         "page outlines in green; a beyond chain built cell by cell, each drawn uniformly among the cells "
         "the page outlines next, until the page enables *Send*. The draws come from "
         f"`numpy.random.default_rng({args.choice_seed})`; each is clicked on the page (a DOM click event "

@@ -38,7 +38,7 @@ EPOCHS = 10
 
 def run_one(preset: str, seed: int, epochs: int, root: str) -> tuple[str, int, float]:
     """One run in its own process; returns (preset, seed, wall seconds)."""
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
     from hme.train.runner import run
 
     out = Path(root) / f"{preset}-s{seed}"

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from hme.experiments.config import RunConfig
-from hme.experiments.presets import register_preset, register_preset_family
+from hme.config.presets import register_preset, register_preset_family
+from hme.config.run import RunConfig
 from hme.train.trainer import TrainerContext, evaluation_rng, register_trainer
 
 

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from hme.agent.value_disagreement import QEnsemble, build_q_ensemble, candidate_q_values, vds_auxiliary
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.rl.config import NetworkConfig, SACConfig
 from hme.rl.networks import build_actor_critic
 from hme.rl.normalizer import RunningNormalizer
@@ -180,7 +180,7 @@ def test_candidate_values_are_one_batched_forward_of_every_world_and_candidate()
 def _vds_social(temperature: float):
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.learning_progress import ActiveQueryConfig, QueryProbability
-    from hme.train.fetch_social import INDIVIDUAL, GoalSourceConfig, SocialConfig, SocialEpisodes
+    from hme.fetch.social import INDIVIDUAL, GoalSourceConfig, SocialConfig, SocialEpisodes
 
     memory = GoalMemory(GOAL, np.int8)
     goals = -np.ones((4, GOAL), dtype=np.int8)
@@ -221,7 +221,7 @@ def test_goal_choice_follows_the_ensemble_disagreement() -> None:
 def test_acl_vds_goals_need_the_ensemble() -> None:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.learning_progress import ActiveQueryConfig, QueryProbability
-    from hme.train.fetch_social import GoalSourceConfig, SocialConfig, SocialEpisodes
+    from hme.fetch.social import GoalSourceConfig, SocialConfig, SocialEpisodes
 
     memory = GoalMemory(GOAL, np.int8)
     memory.add_reached([1], -np.ones((1, GOAL), dtype=np.int8))
@@ -239,7 +239,7 @@ def test_acl_vds_goals_need_the_ensemble() -> None:
 
 
 def test_tiny_run_trains_the_ensemble_scores_goals_and_never_asks() -> None:
-    from hme.train.fetch_trainer import FetchTrainer
+    from hme.fetch.trainer import FetchTrainer
     from hme.train.trainer import TrainerContext
 
     trainer = FetchTrainer(_config("acl-vds", 1), TrainerContext(None, logging.getLogger("test"), "cpu"))

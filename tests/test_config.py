@@ -7,7 +7,8 @@ from pydantic import BaseModel
 from typer.testing import CliRunner
 
 import counter_trainer
-from hme.experiments.config import (
+from hme.config.presets import list_presets, register_preset_family, resolve
+from hme.config.run import (
     ConfigError,
     RunConfig,
     apply_overrides,
@@ -17,7 +18,6 @@ from hme.experiments.config import (
     parse_set_option,
     to_json_dict,
 )
-from hme.experiments.presets import list_presets, register_preset_family, resolve
 from hme.train.trainer import get_trainer, register_trainer
 
 

@@ -12,8 +12,8 @@ import counter_trainer  # noqa: F401  (registers the counter-bandit preset)
 import hme.cli.config_command  # registers the command (hme.cli.app is then bound too)
 import hme.cli.train_commands  # noqa: F401  (registers hme train)
 from hme.cli.app import app
-from hme.experiments.config import config_keys, flatten, to_json_dict
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import config_keys, flatten, to_json_dict
 
 SETS = ["--set", "trainer.arms=3", "--set", "trainer.learner.epsilon=0.5"]
 

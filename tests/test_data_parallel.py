@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from fetch_settings import SMALL_FETCH, SMALL_HME, comparable_rows
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.rl.config import NetworkConfig, SACConfig
 from hme.rl.data_parallel import DataParallelUpdates, shard_rows
 from hme.rl.her import MultiCriteriaRelabeler, TransitionBatch
@@ -161,7 +161,7 @@ def test_learners_option_is_validated() -> None:
         resolve("individual", "tiny", ["trainer.learners=0"])
     with pytest.raises(ConfigError, match="at most 32 learners"):
         resolve("individual", "tiny", [*SMALL_FETCH, "trainer.learners=33"])
-    from hme.train.fetch_trainer import FetchTrainer
+    from hme.fetch.trainer import FetchTrainer
     from hme.train.trainer import TrainerContext
 
     config = resolve("individual", "tiny", [*SMALL_FETCH, "trainer.learners=2"], seed=0, epochs=1)

@@ -18,12 +18,12 @@ from scipy import stats
 
 from fetch_settings import SMALL_FETCH, SMALL_HME, comparable_rows
 from hme.agent.goal_memory import GoalMemory
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.experiments.report import write_report
-from hme.experiments.report_fetch import first_reach
+from hme.fetch.discoveries import DISCOVERY_COLUMNS, SOURCES, read_discoveries
+from hme.fetch.report import first_reach
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
-from hme.train.discoveries import DISCOVERY_COLUMNS, SOURCES, read_discoveries
 from hme.train.run_dir import MetricsFile, RunPaths, load_checkpoint, read_metrics, write_json
 from hme.train.runner import resume_config, run
 
@@ -62,8 +62,8 @@ def test_runner_numbers_episodes_in_start_order() -> None:
     episode at rollout r is ``episodes_so_far + r * K + w + 1``, all individual."""
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.vector import FetchManipulateVectorEnv
-    from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile
-    from hme.train.fetch_social import INDIVIDUAL
+    from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
+    from hme.fetch.social import INDIVIDUAL
 
     memory = GoalMemory(5)
     memory.add_reached(_keys(STACK), STACK[None])
@@ -84,9 +84,9 @@ def test_store_logs_each_first_reach_with_its_source(tmp_path: Path) -> None:
     """The trainer's bookkeeping of one batched rollout: a row per configuration first reached stably, named
     by the world's phase (a consolidation goal when the partner proposes a reached one), none for repeats."""
     from hme.envs.fetch_core import observation_dim
-    from hme.train.fetch_episodes import RolloutBatch
-    from hme.train.fetch_social import BEYOND, CONSOLIDATION, FRONTIER, INDIVIDUAL
-    from hme.train.fetch_trainer import FetchTrainer
+    from hme.fetch.episodes import RolloutBatch
+    from hme.fetch.social import BEYOND, CONSOLIDATION, FRONTIER, INDIVIDUAL
+    from hme.fetch.trainer import FetchTrainer
     from hme.train.trainer import TrainerContext
 
     config = resolve("hme-50", "tiny", SMALL_HME, seed=0, epochs=1)
@@ -114,13 +114,13 @@ def test_store_logs_each_first_reach_with_its_source(tmp_path: Path) -> None:
             )
 
         trainer.counters["env_steps"] = 1000
-        trainer._store(
+        trainer.store(
             batch([FAR, STACK, FAR, CLOSE], [INDIVIDUAL, BEYOND, FRONTIER, FRONTIER], [5, 6, 7, 8])
         )
-        trainer._store(batch([STACK, CLOSE], [FRONTIER, INDIVIDUAL], [9, 10]))  # a repeat; close not stable
+        trainer.store(batch([STACK, CLOSE], [FRONTIER, INDIVIDUAL], [9, 10]))  # a repeat; close not stable
         assert trainer.social.beyond_phase(stack) == CONSOLIDATION  # reached now
         trainer._warming_up = True
-        trainer._store(batch([CLOSE, FAR], [INDIVIDUAL, INDIVIDUAL], [11, 12]))
+        trainer.store(batch([CLOSE, FAR], [INDIVIDUAL, INDIVIDUAL], [11, 12]))
         assert trainer.discoveries.flush(3) == 3
     finally:
         trainer.close()

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "benchmarks").rglob("*.md")])

@@ -18,8 +18,8 @@ import logging
 import numpy as np
 import torch
 
-from hme.experiments.presets import resolve
-from hme.train.fetch_trainer import FetchTrainer
+from hme.config.presets import resolve
+from hme.fetch.trainer import FetchTrainer
 from hme.train.trainer import TrainerContext
 
 OVERRIDES = [

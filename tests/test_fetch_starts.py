@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 
 from fetch_settings import SMALL_FETCH, comparable_rows, run_whole_and_split
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.envs.fetch_manipulate import FetchManipulateEnv
 from hme.envs.scripted import run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
-from hme.train.discoveries import read_discoveries
-from hme.train.fetch_diagnostics import block_positions, held_blocks, lifted, tilted
-from hme.train.fetch_starts import COPLANAR, HELD, STACK, StartSampler, StartsConfig
+from hme.fetch.diagnostics import block_positions, held_blocks, lifted, tilted
+from hme.fetch.discoveries import read_discoveries
+from hme.fetch.starts import COPLANAR, HELD, STACK, StartSampler, StartsConfig
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from fetch_settings import SMALL_FETCH, comparable_rows
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.train.run_dir import read_metrics
 from hme.train.runner import evaluate_run, resume_config, run
 
@@ -39,7 +39,7 @@ def test_presets_resolve_at_every_scale() -> None:
     small = resolve("hme-50", "small")
     assert small.trainer.n_blocks == 3 and small.trainer.queries.window_episodes == 200
     # A scale sets sizes only: every algorithmic field keeps the default of the paper scale.
-    from hme.experiments.presets_fetch import _SCALE_SIZES, AUTHORS_CODE_DEVIATIONS
+    from hme.fetch.presets import _SCALE_SIZES, AUTHORS_CODE_DEVIATIONS
 
     size_fields = {"n_blocks", "worlds", "cycles_per_epoch", "updates_per_cycle", "network", "sac", "replay"}
     for sizes in _SCALE_SIZES.values():
@@ -69,8 +69,8 @@ def _field(trainer, field: str):
 def test_learning_departures_are_the_default_of_every_scale(scale: str) -> None:
     """``individual`` and the presets built on it carry every departure; ``individual-paper-text`` the paper's
     values; the two differ in nothing else."""
-    from hme.experiments.config import config_differences
-    from hme.experiments.presets_fetch import LEARNING_DEPARTURES
+    from hme.config.run import config_differences
+    from hme.fetch.presets import LEARNING_DEPARTURES
 
     paper_text = resolve("individual-paper-text", scale)
     for preset in ("individual", "hme-50", "social", "acl-lp"):
@@ -226,8 +226,8 @@ def test_episode_runner_follows_paths_and_stops_at_the_first_failure() -> None:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.vector import FetchManipulateVectorEnv
+    from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
     from hme.semantics.configuration import pack_configurations
-    from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile
 
     far, close, stack = (
         np.array(c, dtype=np.int8) for c in ([-1, -1, -1, 1, 1], [1, -1, -1, 1, 1], [1, 1, -1, -1, 1])
@@ -260,10 +260,10 @@ def test_nontrivial_evaluation_starts_never_satisfy_their_goal() -> None:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.vector import FetchManipulateVectorEnv
+    from hme.fetch.episodes import Profile
+    from hme.fetch.evaluation import EvalSettings, Evaluator
     from hme.goals.evaluation import sample_goals
     from hme.semantics.configuration import pack_configurations
-    from hme.train.fetch_episodes import Profile
-    from hme.train.fetch_eval import EvalSettings, Evaluator
 
     def still(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return np.zeros((obs.shape[0], 4), dtype=np.float32)

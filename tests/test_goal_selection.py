@@ -15,8 +15,8 @@ from hme.agent.goal_selection import (
     uniform_candidates,
     value_disagreement,
 )
-from hme.goals.partner import SimulatedSocialPartner
 from hme.goals.spaces import generate_goal_space
+from hme.partners.simulated import SimulatedSocialPartner
 from hme.semantics.configuration import Configuration
 from hme.semantics.layout import configuration_dim
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from fetch_settings import SMALL_HME, comparable_rows, run_whole_and_split
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 
@@ -79,7 +79,7 @@ def test_presets_resolve_at_both_scales(scale: str) -> None:
 
 
 def test_bad_fixed_percent_and_unknown_social_key_fail() -> None:
-    from hme.experiments.config import ConfigError
+    from hme.config.run import ConfigError
 
     with pytest.raises((ValueError, ConfigError), match="percent"):
         resolve("hme-fixed-150", "tiny")
@@ -111,8 +111,8 @@ def test_social_makes_every_post_warmup_episode_social(tmp_path: Path) -> None:
 def _social_episodes(internalization: bool):
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.learning_progress import ActiveQueryConfig, QueryProbability
+    from hme.fetch.social import FRONTIER, SocialConfig, SocialEpisodes
     from hme.semantics.configuration import Configuration, pack_configurations
-    from hme.train.fetch_social import FRONTIER, SocialConfig, SocialEpisodes
 
     memory = GoalMemory(Configuration.coplanar(2).to_array().size, np.int8)
     social = SocialEpisodes(
@@ -184,7 +184,7 @@ def test_report_table2_matches_the_runs(tmp_path: Path) -> None:
 
 
 def test_explore_act_is_random_only_for_exploring_worlds() -> None:
-    from hme.train.fetch_episodes import explore_act
+    from hme.fetch.episodes import explore_act
 
     def policy(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return np.full((obs.shape[0], 4), 0.25, dtype=np.float32)
@@ -221,10 +221,10 @@ def test_an_episode_that_starts_at_its_frontier_goal_goes_beyond_at_once(skip: b
     from hme.agent.learning_progress import ActiveQueryConfig, QueryProbability
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.vector import FetchManipulateVectorEnv
+    from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
+    from hme.fetch.social import BEYOND, FRONTIER, SocialConfig, SocialEpisodes
     from hme.goals.spaces import load_goal_space
     from hme.semantics.configuration import Configuration, pack_configurations
-    from hme.train.fetch_episodes import EpisodeRunner, PlannerSettings, Profile
-    from hme.train.fetch_social import BEYOND, FRONTIER, SocialConfig, SocialEpisodes
 
     apart = Configuration.coplanar(2).to_array()[None]
     apart_key = int(pack_configurations(apart)[0])

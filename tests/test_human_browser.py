@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.train.run_dir import read_metrics
 from human_browser import RunThread, browser, free_port, port_open, wait_for  # noqa: F401
 
@@ -61,7 +61,7 @@ def test_a_person_teaches_the_maze_agent_through_the_page(
 ) -> None:
     from selenium.webdriver.common.by import By
 
-    from hme.human.maze import HumanMazePartner
+    from hme.partners.human.maze import HumanMazePartner
 
     recorder = Recorder(monkeypatch, HumanMazePartner, ("propose_frontier", "propose_beyond_chain"))
     port = free_port()
@@ -132,7 +132,7 @@ def test_a_person_teaches_the_fetch_agent_through_the_page(
     from selenium.webdriver.common.by import By
 
     from fetch_settings import SMALL_FETCH
-    from hme.human.fetch import HumanFetchPartner
+    from hme.partners.human.fetch import HumanFetchPartner
 
     recorder = Recorder(monkeypatch, HumanFetchPartner, ("propose_frontier", "propose_beyond"))
     port = free_port()
@@ -203,9 +203,9 @@ def test_the_page_says_why_known_cells_are_offered_and_confirms_each_answer(
     from selenium.webdriver.common.by import By
 
     from hme.envs.maze_layouts import get_layout
-    from hme.human.broker import QueryBroker
-    from hme.human.maze import maze_world
-    from hme.human.server import PageServer
+    from hme.partners.human.broker import QueryBroker
+    from hme.partners.human.maze import maze_world
+    from hme.partners.human.server import PageServer
 
     layout = get_layout("four-rooms")
     assert layout.start_cell == 1 and sorted(layout.cell_graph.neighbors(1)) == [2, 7]
@@ -258,9 +258,9 @@ def test_the_page_says_when_every_successor_is_reached_and_confirms_the_configur
     from selenium.webdriver.common.by import By
 
     from hme.goals.spaces import load_goal_space
-    from hme.human.broker import QueryBroker
-    from hme.human.fetch import describe_configuration
-    from hme.human.server import PageServer
+    from hme.partners.human.broker import QueryBroker
+    from hme.partners.human.fetch import describe_configuration
+    from hme.partners.human.server import PageServer
 
     space = load_goal_space("minimal", 2)
     root = space.node(0)

@@ -16,14 +16,14 @@ from typer.testing import CliRunner
 
 from hme.agent.semantic_graph import SemanticGraph
 from hme.cli import COMMAND_MODULES, app
+from hme.config.presets import resolve
+from hme.config.run import ConfigError, to_json_dict
 from hme.envs.maze_layouts import get_layout
-from hme.experiments.config import ConfigError, to_json_dict
-from hme.experiments.presets import resolve
-from hme.goals.maze_partner import MazeSocialPartner
-from hme.goals.partner import SimulatedSocialPartner
 from hme.goals.spaces import load_goal_space
-from hme.human.broker import AnswerError, QueryBroker
-from hme.human.config import human_partner_problem
+from hme.partners.human.broker import AnswerError, QueryBroker
+from hme.partners.maze import MazeSocialPartner
+from hme.partners.registry import partner_problem
+from hme.partners.simulated import SimulatedSocialPartner
 from hme.train.run_dir import read_metrics, write_json
 from hme.train.runner import resume_config, run
 
@@ -173,7 +173,7 @@ def client_and_broker(tmp_path: Path) -> Any:
     pytest.importorskip("fastapi")
     from fastapi.testclient import TestClient
 
-    from hme.human.server import create_app
+    from hme.partners.human.server import create_app
 
     broker = QueryBroker(30, 5, tmp_path / "answers.jsonl")
     broker.begin_cycle()
@@ -236,8 +236,8 @@ def test_the_service_logs_the_answer_counts_when_they_change(caplog: pytest.LogC
     pytest.importorskip("fastapi")
     import logging
 
-    from hme.human.config import PartnerConfig
-    from hme.human.service import COUNTS_EVERY_S, HumanService
+    from hme.config.partner import PartnerConfig
+    from hme.partners.human.service import COUNTS_EVERY_S, HumanService
 
     now = [100.0]
     config = PartnerConfig(kind="human", port=0, wait_s=0, max_human_answers=3)
@@ -296,7 +296,7 @@ def test_an_exposed_page_needs_its_token() -> None:
     pytest.importorskip("fastapi")
     from fastapi.testclient import TestClient
 
-    from hme.human.server import create_app
+    from hme.partners.human.server import create_app
 
     with TestClient(create_app(QueryBroker(1, 1, None), token="s3cret")) as client:
         assert client.get("/").status_code == 403
@@ -308,8 +308,8 @@ def test_an_exposed_page_needs_its_token() -> None:
 
 
 def test_the_service_prints_a_tokened_url_for_another_host() -> None:
-    from hme.human.config import PartnerConfig
-    from hme.human.service import HumanService
+    from hme.config.partner import PartnerConfig
+    from hme.partners.human.service import HumanService
 
     exposed = HumanService(PartnerConfig(kind="human", host="0.0.0.0", port=0), None, _logger())
     local = HumanService(PartnerConfig(kind="human", port=0), None, _logger())
@@ -342,9 +342,9 @@ def test_partner_kind_is_recorded_and_kept_on_resume(tmp_path: Path) -> None:
 
 def test_presets_that_never_ask_are_refused() -> None:
     for preset in ("maze-four-rooms-p0", "individual"):
-        problem = human_partner_problem(resolve(preset, "tiny", ["partner.kind=human"]))
+        problem = partner_problem(resolve(preset, "tiny", ["partner.kind=human"]))
         assert problem is not None and "never does" in problem
-    assert human_partner_problem(resolve("hme-50", "tiny", ["partner.kind=human", "partner.port=0"])) is None
+    assert partner_problem(resolve("hme-50", "tiny", ["partner.kind=human", "partner.port=0"])) is None
     with pytest.raises(ConfigError, match="never does"):
         run(resolve("maze-four-rooms-p0", "tiny", ["partner.kind=human"]), Path("unused"), progress=False)
 
@@ -377,7 +377,7 @@ def test_cli_refusals() -> None:
     )
     assert port.exit_code == 2 and "--partner human" in port.output
     bad = runner.invoke(app, ["train", "--preset", "maze-four-rooms-p10", "--partner", "robot"])
-    assert bad.exit_code == 2 and "simulated or human" in bad.output
+    assert bad.exit_code == 2 and "one of simulated, human" in bad.output and "robot" in bad.output
 
 
 def test_a_run_past_the_cap_is_answered_by_the_simulated_partner(tmp_path: Path) -> None:
@@ -428,9 +428,9 @@ def _refused(broker: QueryBroker, answer: Any) -> tuple[int, str]:
 
 
 def test_the_maze_wrapper_checks_answers_and_hands_the_goals_over() -> None:
-    from hme.human.config import PartnerConfig
-    from hme.human.maze import HumanMazePartner
-    from hme.human.service import HumanService
+    from hme.config.partner import PartnerConfig
+    from hme.partners.human.maze import HumanMazePartner
+    from hme.partners.human.service import HumanService
 
     simulated, layout = _maze_partner(1)
     service = HumanService(PartnerConfig(kind="human", port=0), None, _logger())
@@ -456,9 +456,9 @@ def test_the_maze_wrapper_checks_answers_and_hands_the_goals_over() -> None:
 
 def test_the_fetch_wrapper_checks_answers_and_hands_the_goals_over() -> None:
     from hme.agent.goal_memory import GoalMemory
-    from hme.human.config import PartnerConfig
-    from hme.human.fetch import HumanFetchPartner, fetch_knowledge
-    from hme.human.service import HumanService
+    from hme.config.partner import PartnerConfig
+    from hme.partners.human.fetch import HumanFetchPartner, fetch_knowledge
+    from hme.partners.human.service import HumanService
 
     space = load_goal_space("minimal", 2)
     simulated = SimulatedSocialPartner(space, np.random.default_rng(0))

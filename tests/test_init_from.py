@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from fetch_settings import SMALL_FETCH, comparable_rows, run_whole_and_split
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.rl.normalizer import RunningNormalizer, map_object_statistics
 from hme.train.run_dir import load_checkpoint, read_metrics
 from hme.train.runner import run

@@ -7,8 +7,8 @@ import pytest
 
 from hme.agent.semantic_graph import SemanticGraph
 from hme.envs.maze_layouts import MazeLayout, get_layout
-from hme.goals.maze_partner import MazeSocialPartner, maze_goal_space
-from hme.goals.partner import SocialPartner
+from hme.partners.maze import MazeSocialPartner, maze_goal_space
+from hme.partners.protocol import SocialPartner
 
 LINE = MazeLayout(name="line", grid=("#######", "#R....#", "#######"))  # cells 1-2-3-4-5 in a row
 

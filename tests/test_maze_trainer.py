@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.train.run_dir import read_metrics
 from hme.train.runner import evaluate_run, run
 from hme.train.trainer import TrainerContext, get_trainer

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from fetch_settings import SMALL_FETCH, SMALL_HME
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 

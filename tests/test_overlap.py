@@ -16,8 +16,8 @@ import pytest
 import torch
 
 from fetch_settings import SMALL_FETCH, SMALL_HME, comparable_rows
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.train.run_dir import read_metrics, read_status
 from hme.train.runner import resume_config, run
 
@@ -32,7 +32,7 @@ _comparable = comparable_rows
 
 
 def _trainer(preset: str, extra: tuple[str, ...] = (), small: list[str] = SMALL_FETCH):
-    from hme.train.fetch_trainer import FetchTrainer
+    from hme.fetch.trainer import FetchTrainer
     from hme.train.trainer import TrainerContext
 
     return FetchTrainer(
@@ -54,21 +54,21 @@ def test_updates_see_the_data_of_the_schedule(loop: str) -> None:
     trainer = _trainer("individual", (f"trainer.loop={loop}",))
     try:
         sizes: list[int] = []
-        update = trainer._update
+        update = trainer.update
 
         def recording_update() -> None:
             sizes.append(trainer.replay.size)
             update()
 
-        trainer._update = recording_update  # type: ignore[method-assign]
+        trainer.update = recording_update  # type: ignore[method-assign]
         if loop == "overlapped":
-            overlap = trainer._overlap
+            overlap = trainer.loop
             cycle = overlap.cycle
             checked: list[bool] = []
 
-            def checking_cycle(act):  # type: ignore[no-untyped-def]
+            def checking_cycle(steps, act):  # type: ignore[no-untyped-def]
                 before = [p.clone() for p in trainer.agent.actor.parameters()]
-                episodes = cycle(act)
+                episodes = cycle(steps, act)
                 used = list(overlap.snapshot.actor.parameters())
                 checked.append(all(torch.equal(a, b) for a, b in zip(used, before, strict=True)))
                 return episodes

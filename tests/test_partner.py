@@ -9,7 +9,9 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from hme.goals import GoalSpace, SimulatedSocialPartner, SocialPartner, generate_goal_space
+from hme.goals import GoalSpace, generate_goal_space
+from hme.partners.protocol import SocialPartner
+from hme.partners.simulated import SimulatedSocialPartner
 from hme.semantics.configuration import Configuration, pack_configurations
 
 

@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.progress import Progress
 
 from fetch_settings import SMALL_FETCH, comparable_rows
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.train.run_dir import RunPaths, read_metrics
 from hme.train.runner import _duration, run
 

@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from hme.cli import COMMAND_MODULES, app
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.train.runner import run
 
 for _module in COMMAND_MODULES:  # every command, as ``hme`` has them

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
 from hme.experiments.report import write_report
 from hme.goals.evaluation import CLASS_NAMES
 from hme.train.run_dir import MetricsFile, RunPaths, read_metrics, write_json

@@ -20,7 +20,7 @@ import pytest
 from matplotlib.figure import Figure
 
 from hme.experiments.report import write_report
-from hme.train.fetch_trainer import FetchTrainerConfig
+from hme.fetch.trainer import FetchTrainerConfig
 from hme.train.run_dir import MetricsFile, RunPaths, write_json
 
 EPOCHS = 4

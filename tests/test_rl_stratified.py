@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError
 from hme.rl.her import MultiCriteriaRelabeler
 from hme.rl.replay import RolloutReplay
 from hme.rl.stratified import StratifiedRollouts

@@ -15,8 +15,8 @@ import torch
 from typer.testing import CliRunner
 
 import counter_trainer
-from hme.experiments.config import ConfigError, build_config
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import ConfigError, build_config
 from hme.train.run_dir import (
     CheckpointError,
     MetricsFile,
@@ -377,7 +377,7 @@ def test_eval_checkpoint_errors_are_short_and_usage_errors_exit_2(tmp_path: Path
 def test_every_scale_and_the_maze_epoch_time_are_documented() -> None:
     import hme.cli.train_commands  # noqa: F401  (registers the commands)
     from hme.cli.app import app
-    from hme.experiments.config import SCALES
+    from hme.config.run import SCALES
 
     root = TESTS_DIR.parent
     text = (root / "docs" / "running.md").read_text()

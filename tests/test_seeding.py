@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from fetch_settings import SMALL_HME
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.fetch.trainer import FetchTrainer
 from hme.seeding import FetchStream, MazeStream, maze_streams, stream_rng
-from hme.train.fetch_trainer import FetchTrainer
 from hme.train.trainer import EVAL_STREAM, TrainerContext
 
 

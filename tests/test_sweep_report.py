@@ -12,7 +12,7 @@ import pytest
 from scipy import stats
 
 import counter_trainer  # noqa: F401  (registers the counter-bandit presets in this process)
-from hme.experiments.config import from_json_dict
+from hme.config.run import from_json_dict
 from hme.experiments.report import (
     ReportContext,
     ReportSection,

@@ -9,7 +9,7 @@
 
 :func:`render_run` is what ``hme render DIR`` calls. Rendering a Fetch run needs a headless OpenGL (EGL
 or OSMesa, see :mod:`hme.envs.render`); maze runs are drawn from above with matplotlib
-(:mod:`hme.envs.maze_video`).
+(:mod:`hme.maze.video`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hme.experiments.config import RunConfig, build_config, from_json_dict, to_json_dict
+from hme.config.run import RunConfig, build_config, from_json_dict, to_json_dict
 from hme.train.run_dir import RunPaths, load_checkpoint, read_config_json
 from hme.train.runner import build_trainer, check_device, evaluate_run, seed_global_rngs
 from hme.train.trainer import Trainer, TrainerContext
@@ -86,10 +86,10 @@ class LoadedRun:
     ) -> Path:
         from hme.envs.render import write_video
         from hme.envs.vector import FetchManipulateVectorEnv
+        from hme.fetch.episodes import Profile
+        from hme.fetch.evaluation import Evaluator
         from hme.goals.evaluation import sample_goals
         from hme.semantics.configuration import as_configuration_array
-        from hme.train.fetch_episodes import Profile
-        from hme.train.fetch_eval import Evaluator
 
         trainer = self.trainer
         n_blocks = trainer.settings.n_blocks  # type: ignore[attr-defined]
@@ -124,8 +124,8 @@ class LoadedRun:
         self, path: str | os.PathLike[str], goals: Any, *, seed: int, width: int, height: int, fps: int
     ) -> Path:
         from hme.envs.maze import PointMazeVectorEnv
-        from hme.envs.maze_video import draw_episode_frames, record_evaluation_episodes
         from hme.envs.render import write_video
+        from hme.maze.video import draw_episode_frames, record_evaluation_episodes
 
         trainer: Any = self.trainer
         settings, layout = trainer.config, trainer.layout

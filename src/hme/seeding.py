@@ -5,7 +5,7 @@ A Fetch run's numpy generators are ``default_rng(SeedSequence([run_seed, stream]
 :func:`hme.train.trainer.evaluation_rng`). Each stream has one consumer, so adding draws to one part of
 the system never shifts another's. A maze run spawns its generators from ``SeedSequence(run_seed)``
 (:class:`MazeStream` names the children). Network initialisation uses torch generators seeded from the
-run seed plus fixed offsets (hme.train.fetch_trainer.build_agent), the vector envs ``seed + k`` per world.
+run seed plus fixed offsets (hme.fetch.trainer.build_agent), the vector envs ``seed + k`` per world.
 """
 
 from __future__ import annotations

@@ -20,13 +20,22 @@ they return insertion indices into the agent's :class:`~hme.agent.goal_memory.Go
 from __future__ import annotations
 
 from collections.abc import Hashable
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 
 if TYPE_CHECKING:
     from hme.agent.goal_memory import GoalMemory
-    from hme.goals.partner import SocialPartner
+
+
+class FrontierSource(Protocol):
+    """What Go-Explore's ``social`` stepping stone needs of a social partner (any
+    :class:`hme.partners.protocol.SocialPartner` has it)."""
+
+    def propose_frontier(self) -> Hashable | None:
+        """A goal the agent already reached, to start from; None if there is none."""
+        ...
+
 
 GO_EXPLORE_MODES: tuple[str, ...] = ("uniform", "novelty", "lp", "social")
 """How a Go-Explore episode picks its stepping stone."""
@@ -164,7 +173,7 @@ def select_stepping_stones(
     rng: np.random.Generator,
     *,
     goal_lp: np.ndarray | None = None,
-    partner: SocialPartner | None = None,
+    partner: FrontierSource | None = None,
     novelty_pool: int = 1,
     lp_candidates: int = LP_CANDIDATES,
 ) -> list[Hashable | None]:

@@ -33,8 +33,8 @@ def config_command(
 ) -> None:
     """Print the config `hme train --preset PRESET` would run with these options (its config.json, as JSON),
     or with --keys every valid key; fails like `hme train` on a bad preset, scale or --set, exit status 2."""
-    from hme.experiments.config import ConfigError, config_keys, flatten, to_json_dict
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
+    from hme.config.run import ConfigError, config_keys, flatten, to_json_dict
 
     try:
         config = resolve(

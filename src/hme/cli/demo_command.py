@@ -31,7 +31,7 @@ DEMO_PRESETS: tuple[tuple[str, str], ...] = (
 
 def _run_condition(preset: str, seed: int, epochs: int, out: str) -> str:
     """One run of the demo (in a worker process); returns its directory."""
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
     from hme.train.runner import run
 
     run(resolve(preset, "paper", seed=seed, epochs=epochs), Path(out), progress=False)

@@ -29,8 +29,8 @@ T = TypeVar("T")
 def _render_guarded(action: Callable[[], T]) -> T:
     """Check ``MUJOCO_GL`` (before MuJoCo is imported), run ``action``, and turn the expected errors into
     one line and an exit status: 2 for bad input, 1 for a missing library or an unreadable checkpoint."""
+    from hme.config.run import ConfigError
     from hme.envs.headless_gl import GLSettingError, check_mujoco_gl
-    from hme.experiments.config import ConfigError
     from hme.train.run_dir import CheckpointError, RunDirError
 
     try:

@@ -22,7 +22,7 @@ T = TypeVar("T")
 
 def _guarded(action: Callable[[], T]) -> T:
     """Run ``action``, turning the project's expected errors into a message and an exit status."""
-    from hme.experiments.config import ConfigError
+    from hme.config.run import ConfigError
     from hme.train.run_dir import CheckpointError, RunDirError
 
     try:
@@ -105,7 +105,7 @@ def train(
     """Train a preset in a new run directory, or resume one."""
     from rich.console import Console
 
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
     from hme.train.runner import resume_config, run
 
     console = Console(stderr=True)
@@ -148,14 +148,16 @@ def train(
 
 def _partner_overrides(partner: str | None, port: int | None, host: str | None) -> list[str]:
     """``--partner``, ``--port`` and ``--host`` as ``--set partner.*`` overrides."""
-    if partner is not None and partner not in ("simulated", "human"):
-        raise typer.BadParameter(f"--partner must be simulated or human, got {partner!r}")
+    from hme.config.partner import PARTNER_KINDS
+
+    if partner is not None and partner not in PARTNER_KINDS:
+        raise typer.BadParameter(f"--partner must be one of {', '.join(PARTNER_KINDS)}, got {partner!r}")
     values = {"kind": partner, "port": port, "host": host}
     return [f"partner.{key}={value}" for key, value in values.items() if value is not None]
 
 
 def _check_partner_options(config: Any, port: int | None, host: str | None) -> None:
-    if (port is not None or host is not None) and config.partner.kind != "human":
+    if (port is not None or host is not None) and not config.partner.serves_page:
         raise typer.BadParameter("--port and --host are for a human partner; add --partner human")
 
 
@@ -230,7 +232,7 @@ def evaluate(
 @app.command("presets")
 def presets() -> None:
     """List every preset (one line each) and preset family (with its pattern)."""
-    from hme.experiments.presets import list_presets, load_preset_modules
+    from hme.config.presets import list_presets, load_preset_modules
 
     singles, families = list_presets()
     width = max([len(p.name) for p in singles] + [len(f.display) for f in families] + [10])
@@ -246,8 +248,10 @@ def presets() -> None:
 
 def _asks_for_a_person(item: str) -> bool:
     """Whether one ``--set`` item makes the partner a person."""
+    from hme.config.partner import HUMAN
+
     key, _, value = item.partition("=")
-    return key.strip() == "partner.kind" and value.strip().strip("\"'") == "human"
+    return key.strip() == "partner.kind" and value.strip().strip("\"'") == HUMAN
 
 
 @app.command("sweep")

@@ -2,7 +2,7 @@
 
 These arrange worlds that were just reset (blocks resting flat at their sampled positions, the gripper at
 its initial pose) and draw no random numbers: the caller says which block is held and which blocks form a
-stack, in which order (:mod:`hme.train.fetch_starts` draws that). The arrangements rest where physics
+stack, in which order (:mod:`hme.fetch.starts` draws that). The arrangements rest where physics
 keeps them:
 
 * **held**: the block's centre is put at the grip site, unrotated and at rest, with both fingers closed on

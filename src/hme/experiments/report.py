@@ -26,13 +26,13 @@ from typing import Any
 
 import numpy as np
 
-from hme.experiments.plugins import import_if_present, load_plugins
+from hme.config.plugins import import_if_present, load_plugins
 from hme.train.run_dir import read_config_json, read_json, read_metrics
 
 #: Modules that register the kind-specific sections (imported when runs of that kind are reported).
 REPORT_MODULES: dict[str, str] = {
-    "maze": "hme.experiments.report_maze",
-    "fetch": "hme.experiments.report_fetch",
+    "maze": "hme.maze.report",
+    "fetch": "hme.fetch.report",
 }
 
 #: Metrics plotted and tabulated by default, when present.
@@ -221,7 +221,7 @@ def with_defaults(config: Mapping[str, Any]) -> Mapping[str, Any]:
     """The config validated, so that a field missing from an older ``config.json`` (added to the code
     later) reads as its default; the config as written when it does not validate (an unknown kind, a
     removed field)."""
-    from hme.experiments.config import ConfigError, from_json_dict, to_json_dict
+    from hme.config.run import ConfigError, from_json_dict, to_json_dict
 
     try:
         return to_json_dict(from_json_dict(config))
@@ -817,8 +817,8 @@ def scale_label(record: RunRecord) -> str:
     """The run's scale, marked ``shortened`` when its budget is below the preset's at that scale (e.g.
     ``hme demo``'s 6 paper-size epochs of a preset that runs 12): the sizes are the scale's, the budget
     is not."""
-    from hme.experiments.config import ConfigError
-    from hme.experiments.presets import resolve
+    from hme.config.presets import resolve
+    from hme.config.run import ConfigError
 
     budget = record.config.get("epochs")
     try:

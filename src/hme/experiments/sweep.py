@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from hme.experiments.config import config_differences, from_json_dict, to_json_dict
-from hme.experiments.presets import resolve
+from hme.config.presets import resolve
+from hme.config.run import config_differences, from_json_dict, to_json_dict
 from hme.train.run_dir import read_config_json, read_json, read_status, write_json
 
 JobStatus = Literal["finished", "skipped", "failed"]

@@ -1,4 +1,4 @@
-"""Goal spaces of the social partner, evaluation classes, and the social partner itself."""
+"""Goal spaces (the configurations a partner knows and how they connect) and evaluation classes."""
 
 from hme.goals.evaluation import (
     CLASS_NAMES,
@@ -12,16 +12,12 @@ from hme.goals.evaluation import (
     global_score_classes,
     sample_goals,
 )
-from hme.goals.partner import FRONTIER_MODES, SimulatedSocialPartner, SocialPartner
 from hme.goals.spaces import GoalSpace, cache_dir, generate_goal_space, goal_space_names, load_goal_space
 
 __all__ = [
     "CLASS_NAMES",
-    "FRONTIER_MODES",
     "GLOBAL_SCORE_CLASSES",
     "GoalSpace",
-    "SimulatedSocialPartner",
-    "SocialPartner",
     "cache_dir",
     "class_counts",
     "class_names",

@@ -5,7 +5,7 @@ goes on with more. The GNN's weights do not depend on the number of blocks (ever
 shares them), so a 2-block run's networks can drive a 3-block world if both runs have the same widths.
 This module checks the source before anything is written and hands the source's trainer state to the
 new run's trainer, whose ``init_from`` method maps it
-(:meth:`hme.train.fetch_trainer.FetchTrainer.init_from`).
+(:meth:`hme.fetch.trainer.FetchTrainer.init_from`).
 
 Only a new run is initialised: its own epochs, RNGs, replay and goal memory start afresh, and
 ``init_from`` stays in its ``config.json``, so a resumed run continues from its own checkpoints.
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hme.experiments.config import ConfigError, RunConfig
-from hme.train.run_dir import CheckpointError, RunPaths, load_checkpoint
+from hme.config.run import ConfigError, RunConfig
+from hme.train.run_dir import CheckpointError, RunPaths, load_checkpoint, resume_config
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,6 @@ def load_init_source(config: RunConfig) -> InitSource | None:
     with ``config`` as that trainer says (:class:`ConfigError` otherwise, naming both values)."""
     if config.init_from is None:
         return None
-    from hme.train.runner import resume_config
     from hme.train.trainer import get_trainer
 
     paths = RunPaths(Path(config.init_from))

@@ -4,7 +4,7 @@ Layout of a run directory::
 
     config.json            the resolved RunConfig
     metrics.csv            one row per evaluation (epoch 0 = before training)
-    discoveries.csv        Fetch: one row per configuration first reached stably (hme.train.discoveries)
+    discoveries.csv        Fetch: one row per configuration first reached stably (hme.fetch.discoveries)
     status.json            epoch of the latest checkpoint, the budget, finished or not
     log.txt                the run's log
     tensorboard/           TensorBoard events (every metrics column, global_step = epoch)
@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hme.config.run import ConfigError, RunConfig, apply_overrides, build_config
 from hme.files import atomic_write, atomic_write_text
 
 if TYPE_CHECKING:
@@ -411,3 +412,20 @@ def run_logging(paths: RunPaths, console: Console | None = None) -> Iterator[log
             logger.removeHandler(handler)
             handler.close()
         logger.setLevel(previous_level)
+
+
+def resume_config(
+    run_dir: Path, *, epochs: int | None = None, overrides: Sequence[str] = (), device: str | None = None
+) -> RunConfig:
+    """The stored config of ``run_dir`` with a new budget, device or ``--set`` overrides applied."""
+    data = read_config_json(run_dir)
+    if epochs is not None:
+        data["epochs"] = epochs
+    if device is not None:
+        data["device"] = device
+    kind = data.get("kind")
+    if overrides:
+        if not isinstance(kind, str):
+            raise ConfigError(f"{run_dir}/config.json has no valid 'kind'")
+        data = apply_overrides(data, overrides, kind)
+    return build_config(data)

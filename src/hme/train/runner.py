@@ -13,23 +13,22 @@ import logging
 import random
 import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hme.experiments.config import (
+from hme.config.run import (
     ConfigError,
     RunConfig,
-    apply_overrides,
     build_config,
     config_differences,
     from_json_dict,
     to_json_dict,
 )
-from hme.human.config import human_partner_problem
+from hme.partners.registry import partner_problem
 from hme.train.init_from import InitSource, load_init_source
 from hme.train.run_dir import (
     CheckpointError,
@@ -145,23 +144,6 @@ def build_trainer(config: RunConfig, context: TrainerContext) -> Trainer:
     return trainer
 
 
-def resume_config(
-    run_dir: Path, *, epochs: int | None = None, overrides: Sequence[str] = (), device: str | None = None
-) -> RunConfig:
-    """The stored config of ``run_dir`` with a new budget, device or ``--set`` overrides applied."""
-    data = read_config_json(run_dir)
-    if epochs is not None:
-        data["epochs"] = epochs
-    if device is not None:
-        data["device"] = device
-    kind = data.get("kind")
-    if overrides:
-        if not isinstance(kind, str):
-            raise ConfigError(f"{run_dir}/config.json has no valid 'kind'")
-        data = apply_overrides(data, overrides, kind)
-    return build_config(data)
-
-
 def run(
     config: RunConfig,
     out_dir: Path,
@@ -174,7 +156,7 @@ def run(
     """Run (or resume) the experiment ``config`` in ``out_dir`` until ``config.epochs`` epochs are done.
 
     Args:
-        config: the resolved configuration (e.g. from :func:`hme.experiments.presets.resolve`).
+        config: the resolved configuration (e.g. from :func:`hme.config.presets.resolve`).
         out_dir: the run directory. A fresh run refuses an existing non-empty directory.
         resume: continue the run in ``out_dir`` from its latest checkpoint (or extend it to
             ``config.epochs``). ``config`` must equal the stored one except ``epochs``, unless ``force``.
@@ -186,7 +168,7 @@ def run(
     """
     paths = RunPaths(Path(out_dir))
     check_device(config.device)
-    problem = human_partner_problem(config)
+    problem = partner_problem(config)
     if problem is not None:
         raise ConfigError(problem)
     if progress and console is None:

@@ -18,13 +18,13 @@ A trainer module registers itself when imported::
 
     register_trainer("maze", MazeTrainerConfig, MazeTrainer)
 
-The registry imports built-in trainer modules lazily, by kind (:data:`TRAINER_MODULES`), so that
-``hme presets`` or ``hme --help`` never import torch or MuJoCo.
+The config models are kept by :mod:`hme.config.registry` (the run config validates its ``trainer``
+section with them), which imports built-in trainer modules lazily, by kind, so that ``hme presets`` or
+``hme --help`` never import torch or MuJoCo; the factories are kept here.
 """
 
 from __future__ import annotations
 
-import difflib
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -33,20 +33,14 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel
 
-from hme.experiments.plugins import import_if_present, load_plugins
+from hme.config.registry import register_config_model, trainer_config_model
 from hme.seeding import FetchStream
 
 if TYPE_CHECKING:
     from torch.utils.tensorboard import SummaryWriter
 
-    from hme.experiments.config import RunConfig
+    from hme.config.run import RunConfig
     from hme.train.run_dir import RunPaths
-
-#: Built-in trainer kinds and the module that registers each (imported on first use).
-TRAINER_MODULES: dict[str, str] = {
-    "maze": "hme.train.maze_trainer",
-    "fetch": "hme.train.fetch_trainer",
-}
 
 #: Counters every ``train_epoch`` must return: cumulative totals since the start of the run.
 REQUIRED_TRAIN_KEYS: tuple[str, ...] = ("episodes", "env_steps", "updates")
@@ -184,59 +178,23 @@ class TrainerSpec:
     factory: TrainerFactory
 
 
-_TRAINERS: dict[str, TrainerSpec] = {}
+_FACTORIES: dict[str, TrainerFactory] = {}
 
 
 def register_trainer(kind: str, config_model: type[BaseModel], factory: TrainerFactory) -> None:
     """Register a trainer kind. Re-registering a kind with the same objects is a no-op (module reload)."""
-    if not isinstance(kind, str) or not kind:
-        raise ValueError(f"trainer kind must be a non-empty string, got {kind!r}")
-    if not (isinstance(config_model, type) and issubclass(config_model, BaseModel)):
-        raise TypeError(
-            f"config_model of trainer {kind!r} must be a pydantic BaseModel subclass, got {config_model!r}"
-        )
-    if config_model.model_config.get("extra") != "forbid":
-        raise ValueError(
-            f"config_model {config_model.__name__} of trainer {kind!r} must set model_config extra='forbid' "
-            "so that unknown keys fail"
-        )
     if not callable(factory):
         raise TypeError(f"factory of trainer {kind!r} must be callable, got {factory!r}")
-    previous = _TRAINERS.get(kind)
-    if previous is not None and (
-        previous.config_model.__qualname__ != config_model.__qualname__
-        or previous.config_model.__module__ != config_model.__module__
-    ):
-        raise ValueError(
-            f"trainer kind {kind!r} is already registered by {previous.config_model.__module__}."
-            f"{previous.config_model.__qualname__}"
-        )
-    _TRAINERS[kind] = TrainerSpec(kind, config_model, factory)
-
-
-def known_trainer_kinds() -> list[str]:
-    """Registered kinds plus built-in kinds that have not been imported yet, sorted."""
-    return sorted(set(_TRAINERS) | set(TRAINER_MODULES))
+    register_config_model(kind, config_model)
+    _FACTORIES[kind] = factory
 
 
 def get_trainer(kind: str) -> TrainerSpec:
     """The spec of ``kind``, importing its module on first use; unknown kinds raise ValueError."""
-    if kind not in _TRAINERS:
-        load_plugins()
-    if kind not in _TRAINERS and kind in TRAINER_MODULES:
-        module, reason = import_if_present(TRAINER_MODULES[kind])
-        if module is None:
-            raise ValueError(f"trainer kind {kind!r} is not available: {reason}")
-        if kind not in _TRAINERS:
-            raise ValueError(
-                f"module {TRAINER_MODULES[kind]!r} was imported but did not register trainer {kind!r}"
-            )
-    if kind not in _TRAINERS:
-        known = known_trainer_kinds()
-        close = difflib.get_close_matches(kind, known, n=3)
-        hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
-        raise ValueError(f"unknown trainer kind {kind!r}{hint}; known kinds: {', '.join(known)}")
-    return _TRAINERS[kind]
+    model = trainer_config_model(kind)
+    if kind not in _FACTORIES:
+        raise ValueError(f"trainer kind {kind!r} has a config model but no trainer (use register_trainer)")
+    return TrainerSpec(kind, model, _FACTORIES[kind])
 
 
 def check_metrics(metrics: Mapping[str, Any], source: str) -> dict[str, float]:

@@ -2,15 +2,16 @@
 
 Routes (every one but the static files checks the token when the page is exposed beyond this machine):
 
-* ``GET /``: the page (``hme/human/static/index.html``; its scripts and styles under ``/static/``).
-* ``GET /api/state``: everything the page shows (:meth:`hme.human.broker.QueryBroker.snapshot`).
+* ``GET /``: the page (``hme/partners/human/static/index.html``; its scripts and styles under ``/static/``).
+* ``GET /api/state``: everything the page shows (:meth:`hme.partners.human.broker.QueryBroker.snapshot`).
 * ``GET /api/events``: the same, as server-sent events, one ``data:`` line per change.
 * ``POST /api/answer``: ``{"query": id, "answer": ...}``; 200 when accepted (with ``query``, ``kind`` and
   ``proposed``, which the state then keeps as ``accepted``), else 400 (malformed), 403
   (bad token), 409 (the query is not open) or 422 (a choice the protocol does not allow), each with a
   ``detail`` that the page shows.
 
-Needs the ``human`` extra (FastAPI, uvicorn); imported only by :class:`hme.human.service.HumanService`.
+Needs the ``human`` extra (FastAPI, uvicorn); imported only by
+:class:`hme.partners.human.service.HumanService`.
 """
 
 from __future__ import annotations
@@ -29,9 +30,9 @@ from fastapi import FastAPI, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 
-from hme.human.broker import AnswerError, QueryBroker
+from hme.partners.human.broker import AnswerError, QueryBroker
 
-STATIC = resources.files("hme.human") / "static"
+STATIC = resources.files("hme.partners.human") / "static"
 HEARTBEAT_S = 10.0
 """Seconds between keep-alive comments of the event stream."""
 

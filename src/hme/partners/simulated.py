@@ -1,4 +1,4 @@
-"""The social partner: the interface every partner implements, and the simulated, graph-based one.
+"""The simulated, graph-based social partner (the contract is :mod:`hme.partners.protocol`).
 
 A social partner (paper §3.2, A.2, Algorithm 2) watches which goals the agent reaches and, when asked,
 proposes a *frontier* goal (a goal the agent already reached, from which it can go further) and then a
@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Hashable, Mapping
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.goals.spaces import GoalSpace, ragged_gather
+from hme.partners.protocol import PartnerHooks
 
 FRONTIER_MODES = ("stepping_stones", "all_reached")
 """``stepping_stones``: the paper's frontier. ``all_reached``: the authors' code (any known node)."""
@@ -36,36 +37,7 @@ OTHER_CLASS = "other"
 STATE_VERSION = 1
 
 
-@runtime_checkable
-class SocialPartner(Protocol):
-    """What the training loop needs from a social partner (simulated, human, language model, maze)."""
-
-    def observe(self, configurations: Any) -> int:
-        """Record goals the agent reached stably; return how many were new to the partner."""
-        ...
-
-    def propose_frontier(self) -> Hashable | None:
-        """A goal the agent already reached, to start from; None if the partner has none to give."""
-        ...
-
-    def propose_beyond(self, configuration: Any) -> Hashable | None:
-        """A goal just beyond ``configuration`` (where the agent now is); None if there is none."""
-        ...
-
-    def counters(self) -> dict[str, int]:
-        """Flat integer counters for logging."""
-        ...
-
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume exactly, as plain python / numpy values."""
-        ...
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restore a state produced by :meth:`state_dict`."""
-        ...
-
-
-class SimulatedSocialPartner:
+class SimulatedSocialPartner(PartnerHooks):
     """The hand-coded partner of the paper, on any goal space.
 
     Args:
@@ -295,4 +267,4 @@ class SimulatedSocialPartner:
         )
 
 
-__all__ = ["FRONTIER_MODES", "OTHER_CLASS", "SimulatedSocialPartner", "SocialPartner"]
+__all__ = ["FRONTIER_MODES", "OTHER_CLASS", "SimulatedSocialPartner"]

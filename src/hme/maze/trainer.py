@@ -2,7 +2,7 @@
 
 One cycle: every chain draws its mode (social with the fixed query probability p, once per chain and
 cycle, as HMEpp's workers; otherwise individual, or internalization when turned on), runs
-``rollouts_per_cycle`` mini-episodes of ``rollout_steps`` steps (:mod:`hme.train.maze_episodes`), then
+``rollouts_per_cycle`` mini-episodes of ``rollout_steps`` steps (:mod:`hme.maze.episodes`), then
 the semantic graph, goal memory and partner are updated with all the cycle's mini-episodes (docs/mazes.md
 §2.2) and the learner does ``updates_per_cycle`` SAC updates of ``sac.batch_size`` HER-relabelled
 transitions. An epoch is ``cycles_per_epoch`` cycles (default 8 x 50 x 10 = 4 000 mini-episodes), then an
@@ -22,12 +22,14 @@ from __future__ import annotations
 import time
 from collections import deque
 from collections.abc import Mapping
+from functools import partial
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hme.envs.maze_layouts import MAZE_NAMES
+from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import (
     HERConfig,
     HERStrategy,
@@ -98,6 +100,10 @@ class MazeTrainerConfig(BaseModel):
             raise ValueError("replay.stratified=true stratifies Fetch configurations; mazes have none")
         return value
 
+    def never_queries(self) -> str | None:
+        """Why these runs never ask their partner, or None (:class:`hme.config.registry.AsksPartner`)."""
+        return "trainer.query_probability is 0" if self.query_probability == 0 else None
+
 
 class MazeTrainer:
     """The maze learning system; see the module docstring."""
@@ -110,14 +116,14 @@ class MazeTrainer:
         from hme.agent.goal_memory import GoalMemory
         from hme.agent.semantic_graph import SemanticGraph
         from hme.envs.maze import PointMazeVectorEnv
-        from hme.goals.maze_partner import MazeSocialPartner
+        from hme.maze.episodes import ChainScheduler, PlannerOptions
+        from hme.partners.maze import MazeSocialPartner
         from hme.rl.her import DistanceReward, FutureRelabeler
         from hme.rl.networks import build_actor_critic
         from hme.rl.normalizer import RunningNormalizer
         from hme.rl.replay import RolloutReplay
         from hme.rl.sac import SACAgent
         from hme.seeding import MazeStream, maze_streams
-        from hme.train.maze_episodes import ChainScheduler, PlannerOptions
 
         self.config: MazeTrainerConfig = config.trainer
         self.context = context
@@ -168,10 +174,7 @@ class MazeTrainer:
             chain_length=c.beyond_chain_length,
             stop_when_covered=c.partner_off_when_covered,
         )
-        if config.partner.kind == "human":  # a person answers the queries through a web page
-            from hme.human.maze import human_maze_partner
-
-            self.partner = human_maze_partner(self, config, context)
+        self.partner = build_partner("maze", self.partner, self._partner_setup(config, context))
         self.internalization_queue: deque[tuple[int, int]] | None = (
             deque(maxlen=1000) if c.internalization else None
         )
@@ -258,7 +261,7 @@ class MazeTrainer:
             "graph_edges": self.graph.n_edges,
             "mean_edge_sr": self.graph.mean_edge_sr(),
             **{f"partner/{k}": v for k, v in self.partner.counters().items()},
-            **getattr(self.partner, "human_metrics", dict)(),
+            **self.partner.human_metrics(),
             **{f"profile/{k}": v for k, v in timings.items()},
         }
         if c.internalization:
@@ -273,7 +276,7 @@ class MazeTrainer:
         """Each chain's mode this cycle: social with probability p (while the partner is active), else
         internalization with ``internalization_prob`` (when on and the queue is not empty), else
         individual."""
-        from hme.train.maze_episodes import FRONTIER, INDIVIDUAL, INTERNALIZE
+        from hme.maze.episodes import FRONTIER, INDIVIDUAL, INTERNALIZE
 
         c = self.config
         draws = self.rng.random((c.chains, 2))
@@ -284,14 +287,22 @@ class MazeTrainer:
         modes[draws[:, 0] < p] = FRONTIER
         return modes
 
+    def _partner_setup(self, config: Any, context: TrainerContext) -> PartnerSetup:
+        """What the registry's partner may see: the run's ``partner`` section, its directory and logger,
+        the maze layout, and the agent's known cells now (:func:`~hme.partners.human.maze.maze_knowledge`)."""
+        from hme.partners.human.maze import maze_knowledge
+
+        run_dir = None if context.paths is None else context.paths.root
+        knowledge = partial(maze_knowledge, self)
+        return PartnerSetup(config.partner, run_dir, context.logger, knowledge, self.layout)
+
     def _collect_cycle(self) -> tuple[Any, np.ndarray, np.ndarray]:
         """All chains' mini-episodes of one cycle, round by round (one mini-episode per chain per round)."""
-        from hme.train.maze_episodes import MiniEpisodes, run_mini_episodes
+        from hme.maze.episodes import MiniEpisodes, run_mini_episodes
 
         c = self.config
         scheduler, env = self.scheduler, self.env
-        if hasattr(self.partner, "begin_cycle"):  # the human partner's wait budget is per cycle
-            self.partner.begin_cycle()
+        self.partner.begin_cycle()  # a person's wait budget is per cycle
         scheduler.begin_cycle(self._chain_modes())
         rounds: list[MiniEpisodes] = []
         fails, kinds_all = [], []
@@ -347,7 +358,7 @@ class MazeTrainer:
 
         The evaluation env's reset seed comes from the run seed and ``options["epoch"]`` (``seed``: another
         one), so ``hme eval`` of an epoch's checkpoint gives that epoch's row."""
-        from hme.train.maze_episodes import evaluate_paths
+        from hme.maze.episodes import evaluate_paths
 
         rng, options = evaluation_rng(self.seed, options)
         unknown = sorted(set(options) - set(EVAL_OPTIONS))
@@ -423,8 +434,7 @@ class MazeTrainer:
             rng.bit_generator.state = state["rngs"][name]
 
     def close(self) -> None:
-        if hasattr(self.partner, "close"):
-            self.partner.close()
+        self.partner.close()
         self.env.close()
         for env in self._eval_envs.values():
             env.close()

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from hme.config.presets import register_preset_family
+from hme.config.run import ConfigError
 from hme.envs.maze_layouts import MAZE_NAMES
-from hme.experiments.config import ConfigError
-from hme.experiments.presets import register_preset_family
 
 PERCENTS: tuple[int, ...] = (0, 1, 10, 100)
 """Query probabilities of the paper, in percent."""

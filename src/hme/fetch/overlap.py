@@ -26,22 +26,20 @@ from __future__ import annotations
 import concurrent.futures
 import copy
 import time
-from collections.abc import Callable
 from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from hme.fetch.episodes import Profile, RolloutBatch
 from hme.seeding import FetchStream, stream_state
-from hme.train.fetch_episodes import Profile, RolloutBatch
 
 if TYPE_CHECKING:
     from torch import nn
 
+    from hme.fetch.cycles import ActFn, CycleSteps
     from hme.rl.sac import SACAgent
-    from hme.train.fetch_trainer import FetchTrainer
-
 
 
 class PolicySnapshot:
@@ -104,22 +102,24 @@ class PolicySnapshot:
 
 
 class OverlappedLoop:
-    """Runs the cycles of a :class:`~hme.train.fetch_trainer.FetchTrainer` with collection in a worker thread.
+    """Runs the cycle's steps (:class:`~hme.fetch.cycles.CycleSteps`) with collection in a worker thread;
+    a :class:`~hme.fetch.cycles.CycleLoop`.
 
     Args:
-        trainer: the trainer (its runner, memory, graph, social episodes, replay and agent).
+        agent: the trainer's agent (the snapshot copies its actor and normalisers).
         seed: the run seed (the snapshot's noise stream derives from it).
         ensemble: the ``acl-vds`` Q-ensemble, or None; its snapshot scores candidate goals during collection.
     """
 
-    def __init__(self, trainer: FetchTrainer, seed: int, ensemble: nn.Module | None = None) -> None:
-        self.trainer = trainer
-        self.snapshot = PolicySnapshot(trainer.agent, seed, () if ensemble is None else (ensemble,))
-        if ensemble is not None:
-            from hme.agent.value_disagreement import candidate_q_values
+    concurrent = True
 
-            trainer.social.ensemble_q = partial(candidate_q_values, self.snapshot, self.snapshot.modules[0])
+    def __init__(self, agent: SACAgent, seed: int, ensemble: nn.Module | None = None) -> None:
+        self.snapshot = PolicySnapshot(agent, seed, () if ensemble is None else (ensemble,))
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+
+    def acting(self, agent: SACAgent, ensemble: nn.Module | None) -> tuple[PolicySnapshot, nn.Module | None]:
+        """Collection acts, and ``acl-vds`` scores its candidates, with the snapshot and its copies."""
+        return self.snapshot, None if ensemble is None else self.snapshot.modules[0]
 
     def _executor(self) -> concurrent.futures.ThreadPoolExecutor:
         """The collector thread. It sets the main thread's torch thread count for itself: OpenMP and MKL
@@ -134,58 +134,46 @@ class OverlappedLoop:
             )
         return self._pool
 
-    def cycle(self, act: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> int:
+    def cycle(self, steps: CycleSteps, act: ActFn) -> int:
         """One cycle: collection in the worker beside the updates, then the barrier (merge, counters).
 
         ``act`` is the trainer's stochastic policy (replaced by the snapshot's) or the warm-up's random
         actions. Returns the episodes started."""
-        trainer = self.trainer
-        self.snapshot.refresh(trainer.agent)
-        policy = self.snapshot.act if act == trainer.act else act
+        self.snapshot.refresh(steps.agent)
+        policy = self.snapshot.act if act == steps.act else act
         staged: list[RolloutBatch] = []
         profile = Profile()
-        store = partial(trainer._store, staged=staged, profile=profile)
+        store = partial(steps.store, staged=staged, profile=profile)
 
         def collect() -> Any:
             begin = time.perf_counter()
-            counts = trainer.runner.collect(
-                trainer.settings.rollouts_per_world,
-                policy,
-                trainer.memory,
-                trainer.graph,
-                trainer.collect_rng,
-                store,
-                profile,
-                trainer.social,
-                episodes_so_far,
-            )
+            counts = steps.collect(policy, store, profile)
             return counts, time.perf_counter() - begin
 
-        episodes_so_far = trainer.counters["episodes"]
-        learn_now = trainer.replay.size > 0
+        learn_now = steps.has_data()
         future = self._executor().submit(collect)
         try:
             if learn_now:
-                trainer._update()
+                steps.update()
         except BaseException:
             concurrent.futures.wait([future])  # the collector must be done before the error leaves
             raise
         waited = time.perf_counter()
         counts, collect_s = future.result()
         waited = time.perf_counter() - waited
-        with trainer.profile("bookkeeping"):
+        with steps.profile("bookkeeping"):
             for batch in staged:
-                trainer._merge(batch)
-        trainer._count(counts)
+                steps.merge(batch)
+        steps.count(counts)
         if not learn_now:
-            trainer._update()
-        trainer._update_queries()
-        seconds = trainer.profile.seconds
+            steps.update()
+        steps.update_queries()
+        seconds = steps.profile.seconds
         for phase, value in profile.seconds.items():
             seconds[phase] += value
         for name, value in (("collection", collect_s), ("barrier_wait", waited)):
             seconds[name] = seconds.get(name, 0.0) + value
-        return counts.episodes
+        return int(counts.episodes)
 
     def state_dict(self) -> dict[str, Any]:
         return {"snapshot": self.snapshot.state_dict()}

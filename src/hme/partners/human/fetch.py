@@ -1,4 +1,4 @@
-"""A person in the place of the Fetch partner (:class:`~hme.goals.partner.SimulatedSocialPartner`).
+"""A person in the place of the Fetch partner (:class:`~hme.partners.simulated.SimulatedSocialPartner`).
 
 :class:`HumanFetchPartner` answers the two questions of Algorithm 2 through the page and leaves the rest
 (what the partner observes, its counters, its state) to the simulated partner it wraps:
@@ -22,12 +22,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hme.human.broker import AnswerError, WrappedPartnerState
+from hme.partners.human.broker import AnswerError, WrappedPartnerState
 from hme.semantics.configuration import Configuration
 
 if TYPE_CHECKING:
-    from hme.goals.partner import SimulatedSocialPartner
-    from hme.human.service import HumanService
+    from hme.partners.human.service import HumanService
+    from hme.partners.registry import PartnerSetup
+    from hme.partners.simulated import SimulatedSocialPartner
 
 KNOWN_SHOWN = 60
 """Most known configurations the page draws (the most reached ones)."""
@@ -174,17 +175,13 @@ class HumanFetchPartner(WrappedPartnerState):
         return node
 
 
-def human_fetch_partner(trainer: Any, config: Any, context: Any) -> HumanFetchPartner:
-    """Wrap ``trainer.social.partner`` for a run whose ``partner.kind`` is ``human``."""
-    from hme.human.service import HumanService
+def human_fetch_partner(simulated: SimulatedSocialPartner, setup: PartnerSetup) -> HumanFetchPartner:
+    """The partner of a Fetch run whose ``partner.kind`` is ``human`` (registered in
+    :data:`hme.partners.registry.PARTNER_FACTORIES`)."""
+    from hme.partners.human.service import HumanService
 
-    run_dir = None if context.paths is None else context.paths.root
-    service = HumanService(config.partner, run_dir, context.logger)
-    social = trainer.social
-    n_blocks = int(social.n_blocks)
-    return HumanFetchPartner(
-        social.partner, service, lambda: fetch_knowledge(trainer.memory, n_blocks, social.counts["episodes"])
-    )
+    service = HumanService(setup.config, setup.run_dir, setup.logger)
+    return HumanFetchPartner(simulated, service, setup.knowledge)
 
 
 __all__ = ["HumanFetchPartner", "describe_configuration", "fetch_knowledge", "human_fetch_partner"]

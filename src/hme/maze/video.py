@@ -18,7 +18,7 @@ import numpy as np
 if TYPE_CHECKING:
     from hme.envs.maze import PointMazeVectorEnv
     from hme.envs.maze_layouts import MazeLayout
-    from hme.train.maze_episodes import PolicyFn
+    from hme.maze.episodes import PolicyFn
 
 HOLD_FRAMES = 12
 """Frames the last step of an episode stays on screen (with its verdict) before the next episode."""
@@ -52,7 +52,7 @@ def record_evaluation_episodes(
 
     Each episode starts with a seeded reset at the start cell (seed ``seed + i`` for the i-th path).
     """
-    from hme.train.maze_episodes import run_mini_episodes
+    from hme.maze.episodes import run_mini_episodes
 
     if env.num_envs != 1:
         raise ValueError(f"record_evaluation_episodes needs a one-env maze env, got {env.num_envs} envs")

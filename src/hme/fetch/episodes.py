@@ -26,9 +26,9 @@ import numpy as np
 
 from hme.agent.semantic_graph import cap_path
 from hme.agent.stability import reached_stably
+from hme.fetch.social import EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
+from hme.fetch.starts import HELD, STACK
 from hme.semantics.configuration import pack_configurations, unpack_configurations
-from hme.train.fetch_social import EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
-from hme.train.fetch_starts import HELD, STACK
 
 if TYPE_CHECKING:
     from collections.abc import Iterator
@@ -36,8 +36,8 @@ if TYPE_CHECKING:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.vector import FetchManipulateVectorEnv
-    from hme.train.fetch_social import SocialEpisodes
-    from hme.train.fetch_starts import StartSampler
+    from hme.fetch.social import SocialEpisodes
+    from hme.fetch.starts import StartSampler
 
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``act(obs (K, O), achieved (K, D), goal (K, D)) -> actions (K, 4)``, one batched call per step."""
@@ -90,13 +90,13 @@ class RolloutBatch(NamedTuple):
     """(K,) first step t in 1..T whose configuration equals the goal, or -1 (early-stop evaluation)."""
     phase: np.ndarray | None = None
     """(K,) int8 phase of each world's episode during the rollout (names:
-    :data:`hme.train.fetch_social.PHASE_NAMES`); set by :meth:`EpisodeRunner.collect`, None elsewhere."""
+    :data:`hme.fetch.social.PHASE_NAMES`); set by :meth:`EpisodeRunner.collect`, None elsewhere."""
     episode: np.ndarray | None = None
     """(K,) int64 number of each world's episode in the run: 1-based, in the order episodes start (worlds in
     index order within a rollout), as the ``episodes`` counter counts them; set by
     :meth:`EpisodeRunner.collect`, None elsewhere."""
     start: np.ndarray | None = None
-    """(K,) int8 start type of each world's episode (:data:`hme.train.fetch_starts.START_NAMES`); set by
+    """(K,) int8 start type of each world's episode (:data:`hme.fetch.starts.START_NAMES`); set by
     :meth:`EpisodeRunner.collect`, None elsewhere."""
 
     def codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -237,7 +237,7 @@ class EpisodeRunner:
         skip_satisfied_goals: draw an episode's goal among the known goals other than its start
             configuration (a goal already satisfied teaches nothing); a social episode that starts at
             its frontier goal pursues the partner's beyond goal from its first rollout.
-        starts: the training start distribution (:mod:`hme.train.fetch_starts`), applied to every reset
+        starts: the training start distribution (:mod:`hme.fetch.starts`), applied to every reset
             world; None: every reset is coplanar (the paper). A world that starts an episode without a
             reset keeps the start type of the episode before.
     """
@@ -280,7 +280,7 @@ class EpisodeRunner:
         goal memory, the graph, the replay and the normaliser) before the next rollout is planned, with
         the ``phase`` and ``episode`` of every world set.
 
-        ``social`` given: each starting episode may be social (Algorithm 2, :mod:`hme.train.fetch_social`);
+        ``social`` given: each starting episode may be social (Algorithm 2, :mod:`hme.fetch.social`);
         a world that reaches its frontier goal then pursues the partner's beyond goal for one rollout, and
         every ended episode is counted by the class of its final configuration. ``episodes_so_far`` is the
         run's episode count before this cycle."""

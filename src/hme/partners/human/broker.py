@@ -9,7 +9,8 @@ partner answer (a *fallback*). Every accepted answer is appended to a JSON-lines
 the person is told it was accepted; the page's state keeps the last accepted answer (``accepted``), so the
 page confirms it even after the next query has opened or the page was reloaded.
 
-Standard library only: the web server (:mod:`hme.human.server`) imports FastAPI, this module does not.
+Standard library only: the web server (:mod:`hme.partners.human.server`) imports FastAPI, this module
+does not.
 """
 
 from __future__ import annotations

@@ -31,9 +31,9 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from hme.fetch.episodes import ActFn, PlannerSettings, Profile, plan_paths, run_rollout
 from hme.goals.evaluation import count_by_class, global_score_classes, sample_goals
 from hme.semantics.configuration import pack_configurations, unpack_configurations
-from hme.train.fetch_episodes import ActFn, PlannerSettings, Profile, plan_paths, run_rollout
 
 if TYPE_CHECKING:
     from hme.agent.goal_memory import GoalMemory

@@ -1,21 +1,26 @@
 """The ``partner`` section of a run config: who answers the agent's queries, and how long to wait.
 
-Light on purpose (pydantic only): :mod:`hme.experiments.config` imports it for every run, and the web
+Light on purpose (pydantic only): :mod:`hme.config.run` imports it for every run, and the web
 service (FastAPI, uvicorn) is imported only when a run has a human partner.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import ipaddress
-import math
 import socket
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 """Hosts served without a token (reachable from this machine only)."""
+
+
+SIMULATED = "simulated"
+"""The hand-coded partner of the run's domain."""
+HUMAN = "human"
+"""A person, through a web page served by the run."""
+PARTNER_KINDS: tuple[str, ...] = (SIMULATED, HUMAN)
 
 
 class PartnerConfig(BaseModel):
@@ -42,6 +47,11 @@ class PartnerConfig(BaseModel):
         description="Most queries a person answers in a run; later ones go to the simulated partner.",
     )
 
+    @property
+    def serves_page(self) -> bool:
+        """Whether the run serves a web page for this partner (then ``host``, ``port`` apply)."""
+        return self.kind == HUMAN
+
 
 def is_loopback(host: str) -> bool:
     """Whether ``host`` is reachable from this machine only (then the page needs no token)."""
@@ -51,41 +61,6 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
-
-
-def never_queries(kind: str, trainer: Any) -> str | None:
-    """Why a run of trainer ``kind`` with section ``trainer`` never asks its partner, or None if it may."""
-    if kind == "maze":
-        if trainer.query_probability == 0:
-            return "trainer.query_probability is 0"
-        return None
-    if kind == "fetch":
-        queries = trainer.queries
-        if queries.mode == "active" and math.isinf(queries.beta):
-            return "trainer.queries.beta is inf"
-        if queries.mode == "fixed" and queries.fixed_probability == 0:
-            return "trainer.queries.fixed_probability is 0"
-        return None
-    return f"trainer kind {kind!r} has no human partner"
-
-
-def human_partner_problem(config: Any) -> str | None:
-    """A one-line reason why ``config`` (a RunConfig) cannot have a human partner now, or None.
-
-    Checks that the preset asks its partner at all, that the ``human`` extra is installed and that the
-    page's address can be bound (the server itself starts with the first training cycle)."""
-    if config.partner.kind != "human":
-        return None
-    reason = never_queries(config.kind, config.trainer)
-    if reason is not None:
-        return (
-            f"--partner human needs a preset that asks its partner; {config.preset!r} never does "
-            f"({reason}); pick e.g. maze-four-rooms-p10 or hme-50"
-        )
-    missing = [name for name in ("fastapi", "uvicorn") if importlib.util.find_spec(name) is None]
-    if missing:
-        return f'--partner human needs {" and ".join(missing)}: pip install -e ".[human]"'
-    return bind_problem(config.partner.host, config.partner.port)
 
 
 def bind_problem(host: str, port: int) -> str | None:
@@ -106,10 +81,11 @@ def bind_problem(host: str, port: int) -> str | None:
 
 
 __all__ = [
+    "HUMAN",
     "LOOPBACK_HOSTS",
+    "PARTNER_KINDS",
+    "SIMULATED",
     "PartnerConfig",
     "bind_problem",
-    "human_partner_problem",
     "is_loopback",
-    "never_queries",
 ]

@@ -29,7 +29,8 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from hme.experiments.config import (
+from hme.config.plugins import import_if_present, load_plugins
+from hme.config.run import (
     FIXED_BY_PRESET,
     SCALES,
     ConfigError,
@@ -38,12 +39,11 @@ from hme.experiments.config import (
     build_config,
     deep_merge,
 )
-from hme.experiments.plugins import import_if_present, load_plugins
 
 #: Modules that define the built-in presets (each calls :func:`register_preset` when imported).
 PRESET_MODULES: tuple[str, ...] = (
-    "hme.experiments.presets_maze",
-    "hme.experiments.presets_fetch",
+    "hme.maze.presets",
+    "hme.fetch.presets",
 )
 
 PresetBuilder = Callable[..., Mapping[str, Any]]

@@ -22,8 +22,8 @@ import math
 from functools import partial
 from typing import Any
 
-from hme.experiments.config import Scale
-from hme.experiments.presets import register_preset, register_preset_family
+from hme.config.presets import register_preset, register_preset_family
+from hme.config.run import Scale
 
 PAPER_EPISODES = 250_000
 """The paper's budget (§5)."""

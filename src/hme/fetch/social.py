@@ -1,7 +1,7 @@
 """HME's social episodes on Fetch (paper §3.2-3.3, Algorithm 2): when to ask, what the partner says, and
 what the agent keeps.
 
-:class:`SocialEpisodes` is the one object the batched :class:`~hme.train.fetch_episodes.EpisodeRunner`
+:class:`SocialEpisodes` is the one object the batched :class:`~hme.fetch.episodes.EpisodeRunner`
 talks to. At every episode start it decides, per starting world, individual vs social by sampling P_query
 (:meth:`hme.agent.learning_progress.QueryProbability.decide`; never during warm-up or while the partner has
 no stepping stone). A social episode asks the partner for a frontier goal (a reached stepping stone) that
@@ -26,11 +26,11 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from hme.fetch.starts import START_NAMES
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify_codes
-from hme.goals.partner import OTHER_CLASS, SimulatedSocialPartner
+from hme.partners.simulated import OTHER_CLASS, SimulatedSocialPartner
 from hme.seeding import FetchStream, stream_rng
 from hme.semantics.configuration import pack_configurations
-from hme.train.fetch_starts import START_NAMES
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -338,7 +338,7 @@ class SocialEpisodes:
             "consolidation_proposals": partner["consolidation_proposals"],
             "stepping_stones": partner["stepping_stones"],
             "internalized_goals": self.memory.n_internalized,
-            **getattr(self.partner, "human_metrics", dict)(),
+            **self.partner.human_metrics(),
         }
         keys = self.memory.keys
         reached = np.asarray(self.memory.reached, dtype=bool)

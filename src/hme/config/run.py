@@ -27,8 +27,8 @@ from pydantic import (
     field_validator,
 )
 
-from hme.human.config import PartnerConfig
-from hme.train.trainer import get_trainer
+from hme.config.partner import PartnerConfig
+from hme.config.registry import trainer_config_model
 
 Scale = Literal["paper", "small", "tiny"]
 SCALES: tuple[str, ...] = ("paper", "small", "tiny")
@@ -81,7 +81,7 @@ class RunConfig(BaseModel):
         kind = info.data.get("kind")
         if kind is None:
             raise ValueError("cannot validate the trainer section without a valid `kind`")
-        model = get_trainer(kind).config_model
+        model = trainer_config_model(kind)
         if isinstance(value, model):
             return value
         if isinstance(value, BaseModel):
@@ -146,7 +146,7 @@ def _model_at(path: tuple[str, ...], kind: str | None) -> type[BaseModel] | None
         if model is None or part not in model.model_fields:
             return None
         if model is RunConfig and part == "trainer":
-            model = get_trainer(kind).config_model if kind is not None else None
+            model = trainer_config_model(kind) if kind is not None else None
         else:
             model = _model_of_annotation(model.model_fields[part].annotation)
     return model
@@ -207,7 +207,7 @@ def _leaf_annotation(path: tuple[str, ...], kind: str) -> Any:
                 raise ConfigError("--set needs a key inside the trainer section, e.g. trainer.<key>=value")
             return Annotated[(field.annotation, *field.metadata)] if field.metadata else field.annotation
         if model is RunConfig and part == "trainer":
-            model = get_trainer(kind).config_model
+            model = trainer_config_model(kind)
         else:
             model = _model_of_annotation(field.annotation)
     raise AssertionError("unreachable: a path always has a last part")
@@ -256,7 +256,7 @@ def _set_path(data: dict[str, Any], path: tuple[str, ...], value: Any, kind: str
         node[part] = child
         node = child
         if model is RunConfig and part == "trainer":
-            model = get_trainer(kind).config_model
+            model = trainer_config_model(kind)
         else:
             model = _model_of_annotation(field.annotation) if field is not None else None
     if isinstance(value, BaseModel):
@@ -332,7 +332,7 @@ def _keys_of(model: type[BaseModel], prefix: tuple[str, ...], kind: str) -> list
     keys: list[ConfigKey] = []
     for name, field in model.model_fields.items():
         path = (*prefix, name)
-        child = get_trainer(kind).config_model if model is RunConfig and name == "trainer" else None
+        child = trainer_config_model(kind) if model is RunConfig and name == "trainer" else None
         child = child or _model_of_annotation(field.annotation)
         if child is not None:
             keys.extend(_keys_of(child, path, kind))

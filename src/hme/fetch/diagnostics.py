@@ -1,6 +1,6 @@
 """Lifting diagnostics of Fetch training rollouts, read off the observations (no physics, no random numbers).
 
-Per epoch and training start type (:mod:`hme.train.fetch_starts`):
+Per epoch and training start type (:mod:`hme.fetch.starts`):
 
 * ``lift_rate/<start>``: share of rollouts in which some block is lifted, i.e. at some step at least
   :data:`LIFT_HEIGHT` above its resting height while held between the fingers (:func:`held_blocks`);
@@ -22,10 +22,10 @@ import numpy as np
 
 from hme.envs.fetch_core import BLOCK_DIM, BODY_DIM
 from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z
+from hme.fetch.starts import START_NAMES
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.semantics.layout import ON_TABLE_Z, layout
-from hme.train.fetch_starts import START_NAMES
 
 LIFT_HEIGHT = 0.02
 """Rise (m) of a block's centre above its resting height that counts as lifted."""

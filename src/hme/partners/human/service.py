@@ -19,11 +19,11 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hme.human.broker import QueryBroker
-from hme.human.config import PartnerConfig, is_loopback
+from hme.config.partner import PartnerConfig, is_loopback
+from hme.partners.human.broker import QueryBroker
 
 if TYPE_CHECKING:
-    from hme.human.server import PageServer
+    from hme.partners.human.server import PageServer
 
 ANSWER_LOG = "human_answers.jsonl"
 """The answer log, in the run directory."""
@@ -72,7 +72,7 @@ class HumanService:
         if self.server is not None or self.broker.closed:
             return
         try:
-            from hme.human.server import PageServer
+            from hme.partners.human.server import PageServer
         except ImportError as exc:
             raise RuntimeError(
                 f"--partner human needs the 'human' extra (pip install -e \".[human]\"): {exc}"

@@ -2,7 +2,8 @@
 
 The partner knows the maze's cell graph (its oracle :class:`~hme.goals.spaces.GoalSpace`, 4-neighbour
 cells, both directions; docs/mazes.md §2.1) and watches the agent's semantic graph. Unlike the Fetch partner
-(:class:`~hme.goals.partner.SimulatedSocialPartner`, whose stepping stones are defined on reached *goals*),
+(:class:`~hme.partners.simulated.SimulatedSocialPartner`, whose stepping stones are defined on reached
+*goals*),
 the maze partner reads the agent's *edges* (docs/mazes.md §2.3):
 
 * **Stepping stone**: an agent node with an oracle neighbour ``n`` and no agent edge ``node -> n``.
@@ -31,6 +32,7 @@ from scipy.sparse import csr_array
 from scipy.sparse.csgraph import breadth_first_order
 
 from hme.goals.spaces import GoalSpace
+from hme.partners.protocol import PartnerHooks
 
 if TYPE_CHECKING:
     from hme.agent.semantic_graph import SemanticGraph
@@ -47,8 +49,8 @@ def maze_goal_space(layout: MazeLayout) -> GoalSpace:
     return GoalSpace.from_networkx(layout.cell_graph, name=f"maze-{layout.name}")
 
 
-class MazeSocialPartner:
-    """The maze partner of HMEpp strategy 4, implementing :class:`~hme.goals.partner.SocialPartner`.
+class MazeSocialPartner(PartnerHooks):
+    """The maze partner of HMEpp strategy 4, implementing :class:`~hme.partners.protocol.SocialPartner`.
 
     Args:
         goal_space: an integer goal space over cell ids (:func:`maze_goal_space`).

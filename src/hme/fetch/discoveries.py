@@ -13,8 +13,8 @@ told before (internalized) is discovered when it is first reached. Columns (:dat
 * ``class``: its evaluation class (:data:`hme.goals.evaluation.CLASS_NAMES`), or ``other``;
 * ``source``: how that rollout was driven: ``warmup`` (random actions), ``individual`` (the agent's own goal,
   from its goal source), ``frontier``, ``beyond`` or ``consolidation`` (the partner's goals), Go-Explore's
-  ``stepping_stone`` and ``explore`` (:data:`hme.train.fetch_social.PHASE_NAMES`);
-* ``start``: how that rollout's episode started (:data:`hme.train.fetch_starts.START_NAMES`): ``coplanar``
+  ``stepping_stone`` and ``explore`` (:data:`hme.fetch.social.PHASE_NAMES`);
+* ``start``: how that rollout's episode started (:data:`hme.fetch.starts.START_NAMES`): ``coplanar``
   (always, unless ``trainer.starts`` draws other starts), ``held`` or ``stack``. Files written before this
   column existed read as ``coplanar``.
 
@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from hme.fetch.social import PHASE_NAMES
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
-from hme.goals.partner import OTHER_CLASS
-from hme.train.fetch_social import PHASE_NAMES
+from hme.partners.simulated import OTHER_CLASS
 from hme.train.run_dir import MetricsFile, RunDirError, RunPaths
 
 DISCOVERY_COLUMNS: tuple[str, ...] = (

@@ -9,7 +9,7 @@
   ``ended/<class>`` (episodes ending in the class, what the paper counts) when logged, else
   ``discovered/<class>``.
 * Figure 4: per-class SR (``sr/<class>``) against episodes, one panel per preset.
-* Time to first discovery: from each run's ``discoveries.csv`` (:mod:`hme.train.discoveries`), the env step
+* Time to first discovery: from each run's ``discoveries.csv`` (:mod:`hme.fetch.discoveries`), the env step
   of its first discovery of each class: one point per seed and preset (``fig_time_to_discovery.png``), and
   a table of mean ± std over the seeds that discovered the class, how many did, and a Welch t-test against
   ``individual`` (else the reference preset) when both sides have 2 such seeds; also written as
@@ -59,7 +59,7 @@ from hme.experiments.report import (
     wrap_title,
 )
 from hme.goals.evaluation import CLASS_NAMES, class_names
-from hme.goals.partner import OTHER_CLASS
+from hme.partners.simulated import OTHER_CLASS
 from hme.train.run_dir import RunPaths, write_json
 
 HARD_CLASSES: tuple[str, ...] = ("S3", "S2&S3", "S4", "S5")
@@ -203,7 +203,7 @@ StepsOfRun = Mapping[str, int]
 
 def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
     """The env step of the run's first discovery of each class, or None when it has no ``discoveries.csv``."""
-    from hme.train.discoveries import read_discoveries
+    from hme.fetch.discoveries import read_discoveries
 
     path = RunPaths(record.path).discoveries
     if not path.is_file():

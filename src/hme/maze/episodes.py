@@ -32,7 +32,7 @@ if TYPE_CHECKING:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
     from hme.envs.maze import PointMazeVectorEnv
-    from hme.goals.maze_partner import MazeSocialPartner
+    from hme.partners.maze import MazeSocialPartner
 
 PolicyFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``policy(obs (B, 6), achieved (B, 2), goal (B, 2), deterministic (B,) bool) -> actions (B, 2)``."""

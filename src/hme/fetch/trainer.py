@@ -4,14 +4,14 @@ One learner process (``torch.set_num_threads(1)`` on the CPU). Epoch = ``cycles_
 
 1. collect: every one of the K worlds of the vector env runs ``rollouts_per_world`` rollouts of
    ``rollout_length`` steps, episode after episode, each episode a planner path towards a goal drawn
-   uniformly from the known goals (:mod:`hme.train.fetch_episodes`); after each batched rollout the goal
+   uniformly from the known goals (:mod:`hme.fetch.episodes`); after each batched rollout the goal
    memory (configurations reached stably), the semantic graph (edges, EMA success rates), the replay
    (float32 observations, int8 configurations) and the observation normaliser take the new data, and the
-   configurations reached stably for the first time go to ``discoveries.csv`` (:mod:`hme.train.discoveries`);
+   configurations reached stably for the first time go to ``discoveries.csv`` (:mod:`hme.fetch.discoveries`);
 2. update: ``updates_per_cycle`` SAC updates on batches of ``sac.batch_size`` transitions relabelled by
    multi-criteria HER.
 
-HME (paper §3.2-3.3, Algorithm 2) is wired in through :class:`hme.train.fetch_social.SocialEpisodes`:
+HME (paper §3.2-3.3, Algorithm 2) is wired in through :class:`hme.fetch.social.SocialEpisodes`:
 episodes may be social (sections ``queries``, ``competence``, ``social``), or follow a baseline's goal
 source (``goals``: ACL-LP, ACL-VDS, Go-Explore); docs/hme_protocol.md, "Wiring". With the defaults
 (beta = inf, known goals) the agent never asks and runs exactly as the individual agent.
@@ -24,7 +24,7 @@ Cycle k always collects with the weights left by cycle k-1's updates (one proces
 deterministic on the CPU: the same seed gives the same metrics, timing columns (``wall_s``,
 ``profile/*``) aside. Every RNG is a numpy Generator or torch Generator derived from the run seed and
 checkpointed. With ``loop: overlapped`` collection runs in a second thread beside the updates on a fixed
-schedule, deterministic too (:mod:`hme.train.overlap`): cycle k still collects with cycle k-1's weights, but
+schedule, deterministic too (:mod:`hme.fetch.overlap`): cycle k still collects with cycle k-1's weights, but
 its updates learn from the data up to cycle k-1.
 """
 
@@ -41,15 +41,17 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from hme.agent.competence import CompetenceConfig
 from hme.agent.learning_progress import ActiveQueryConfig
-from hme.experiments.config import RunConfig
+from hme.config.run import RunConfig
+from hme.fetch.cycles import ActFn, CycleLoop, SequentialLoop, StoreFn
+from hme.fetch.discoveries import WARMUP, DiscoveryLog
+from hme.fetch.episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
+from hme.fetch.evaluation import EVAL_OPTIONS, EvalSettings, Evaluator
+from hme.fetch.social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
+from hme.fetch.starts import COPLANAR, HELD, STACK, START_NAMES, StartSampler, StartsConfig
+from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.her import goal_statistics
 from hme.seeding import FetchStream, stream_rng
-from hme.train.discoveries import WARMUP, DiscoveryLog
-from hme.train.fetch_episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
-from hme.train.fetch_eval import EVAL_OPTIONS, EvalSettings, Evaluator
-from hme.train.fetch_social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
-from hme.train.fetch_starts import COPLANAR, HELD, STACK, START_NAMES, StartSampler, StartsConfig
 from hme.train.trainer import CycleCallback, TrainerContext, evaluation_rng, register_trainer
 
 
@@ -79,7 +81,7 @@ class FetchTrainerConfig(BaseModel):
     loop: Literal["sequential", "overlapped"] = Field(
         "sequential",
         description="'sequential': collect, then update; 'overlapped': collection in a second thread beside "
-        "the updates, which then learn from the data up to the previous cycle (hme.train.overlap; "
+        "the updates, which then learn from the data up to the previous cycle (hme.fetch.overlap; "
         "docs/running.md).",
     )
     rollout_length: int = Field(
@@ -194,6 +196,23 @@ class FetchTrainerConfig(BaseModel):
                 )
         return self
 
+    def never_queries(self) -> str | None:
+        """Why these runs never ask their partner, or None (:class:`hme.config.registry.AsksPartner`)."""
+        if self.queries.mode == "active" and math.isinf(self.queries.beta):
+            return "trainer.queries.beta is inf"
+        if self.queries.mode == "fixed" and self.queries.fixed_probability == 0:
+            return "trainer.queries.fixed_probability is 0"
+        return None
+
+
+def cycle_loop(loop: str, agent: Any, seed: int, ensemble: Any) -> CycleLoop:
+    """The schedule of the trainer's cycles (``trainer.loop``): sequential, or overlapped collection."""
+    if loop == "overlapped":
+        from hme.fetch.overlap import OverlappedLoop
+
+        return OverlappedLoop(agent, seed, ensemble)
+    return SequentialLoop()
+
 
 def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
     """The SAC agent of a ``fetch`` run, its competence estimator (or None) and its ``acl-vds`` Q-ensemble
@@ -275,10 +294,10 @@ class FetchTrainer:
         from hme.agent.semantic_graph import SemanticGraph
         from hme.agent.value_disagreement import candidate_q_values
         from hme.envs.fetch_core import ACTION_DIM, observation_dim
+        from hme.fetch.diagnostics import LiftDiagnostics
         from hme.rl.her import MultiCriteriaRelabeler
         from hme.rl.replay import RolloutReplay
         from hme.semantics.layout import layout
-        from hme.train.fetch_diagnostics import LiftDiagnostics
 
         if context.device == "cpu":
             torch.set_num_threads(1)
@@ -310,17 +329,11 @@ class FetchTrainer:
         self._probe: Any = None  # the fixed probe batch of q/action_gap, drawn once the replay has data
         self.memory = GoalMemory(dim, np.int8)
         self.social = SocialEpisodes(s.n_blocks, s.social, self.queries, self.memory, config.seed, s.goals)
-        if config.partner.kind == "human":  # a person answers the queries through a web page
-            from hme.human.fetch import human_fetch_partner
-
-            self.social.partner = human_fetch_partner(self, config, context)
+        setup = self._partner_setup(config, context)
+        self.social.partner = build_partner("fetch", self.social.partner, setup)
+        self.loop = cycle_loop(s.loop, self.agent, config.seed, ensemble)
         if ensemble is not None:
-            self.social.ensemble_q = partial(candidate_q_values, self.agent, ensemble)
-        self._overlap: Any = None  # hme.train.overlap.OverlappedLoop with loop 'overlapped'
-        if s.loop == "overlapped":
-            from hme.train.overlap import OverlappedLoop
-
-            self._overlap = OverlappedLoop(self, config.seed, ensemble)
+            self.social.ensemble_q = partial(candidate_q_values, *self.loop.acting(self.agent, ensemble))
         self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
         self.starts = (
@@ -386,7 +399,7 @@ class FetchTrainer:
         return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)
 
     # ---------------------------------------------------------------------------------- training
-    def _store(
+    def store(
         self,
         batch: RolloutBatch,
         staged: list[RolloutBatch] | None = None,
@@ -394,7 +407,7 @@ class FetchTrainer:
     ) -> None:
         """Goal memory, semantic graph, replay and normaliser take one batched rollout. With ``staged`` (the
         overlapped loop's collector) the batch is appended there instead of going to the replay and the
-        normaliser, which :meth:`_merge` feeds at the cycle barrier."""
+        normaliser, which :meth:`merge` feeds at the cycle barrier."""
         with (profile or self.profile)("bookkeeping"):
             starts, goals, ends = batch.codes()
             stable = batch.stable
@@ -409,7 +422,7 @@ class FetchTrainer:
             if self.settings.planner == "graph":
                 self.graph.update_from_rollouts(starts, goals, ends, batch.success, stable)
             if staged is None:
-                self._merge(batch)
+                self.merge(batch)
             else:
                 staged.append(batch)
             self._epoch_rollouts += np.array(
@@ -433,41 +446,55 @@ class FetchTrainer:
         starts = [START_NAMES[int(kind)] for kind in start[worlds]]
         self.discoveries.record(ends[worlds], episodes, env_step, sources, starts)
 
-    def _merge(self, batch: RolloutBatch) -> None:
+    def _partner_setup(self, config: RunConfig, context: TrainerContext) -> PartnerSetup:
+        """What the registry's partner may see: the run's ``partner`` section, its directory and logger,
+        and the agent's known configurations now (:func:`~hme.partners.human.fetch.fetch_knowledge`)."""
+        from hme.partners.human.fetch import fetch_knowledge
+
+        social, n_blocks = self.social, self.settings.n_blocks
+        return PartnerSetup(
+            config.partner,
+            None if context.paths is None else context.paths.root,
+            context.logger,
+            lambda: fetch_knowledge(self.memory, n_blocks, social.counts["episodes"]),
+        )
+
+    def merge(self, batch: RolloutBatch) -> None:
         """The replay and the observation normaliser take one batched rollout."""
         self.replay.store(batch.obs, batch.achieved, batch.goal, batch.action)
         if self.strata is not None:
             self.strata.observe_store(batch.obs.shape[0])
         self.agent.obs_normalizer.update(batch.obs.reshape(-1, batch.obs.shape[-1]))
 
-    def _cycle(self, act: Any) -> int:
-        if hasattr(self.social.partner, "begin_cycle"):  # the human partner's wait budget is per cycle
-            self.social.partner.begin_cycle(self._overlap is None)
-        if self._overlap is not None:
-            return int(self._overlap.cycle(act))
-        counts = self.runner.collect(
+    def _cycle(self, act: ActFn) -> int:
+        """One cycle, scheduled by the trainer's cycle loop; returns the episodes started."""
+        self.social.partner.begin_cycle(not self.loop.concurrent)  # a person's wait budget is per cycle
+        return self.loop.cycle(self, act)
+
+    def collect(self, act: ActFn, store: StoreFn, profile: Profile) -> CycleCounts:
+        """The cycle's rollouts in every world (:class:`~hme.fetch.cycles.CycleSteps`)."""
+        return self.runner.collect(
             self.settings.rollouts_per_world,
             act,
             self.memory,
             self.graph,
             self.collect_rng,
-            self._store,
-            self.profile,
+            store,
+            profile,
             self.social,
             self.counters["episodes"],
         )
-        self._count(counts)
-        self._update()
-        self._update_queries()
-        return counts.episodes
 
-    def _count(self, counts: CycleCounts) -> None:
+    def has_data(self) -> bool:
+        return self.replay.size > 0
+
+    def count(self, counts: CycleCounts) -> None:
         self.counters["episodes"] += counts.episodes
         self.counters["rollouts"] += counts.rollouts
         self.counters["env_steps"] += counts.env_steps
         self._cycle_env_steps = 0
 
-    def _update(self) -> None:
+    def update(self) -> None:
         """The cycle's SAC updates on HER-relabelled batches of the replay."""
         with self.profile("updates"):
             update = self._updater(self.settings.updates_per_cycle)
@@ -490,7 +517,7 @@ class FetchTrainer:
         self._parallel.begin(updates)
         return self._parallel.update
 
-    def _update_queries(self) -> None:
+    def update_queries(self) -> None:
         if self.competence is not None:
             with self.profile("bookkeeping"):
                 competence = partial(self.competence.competence, start_configuration=self._query_start)
@@ -498,7 +525,7 @@ class FetchTrainer:
 
     def train_epoch(self, epoch: int) -> dict[str, float]:
         """Warm-up (once, before the first cycle), then ``cycles_per_epoch`` cycles; the epoch's discoveries
-        are appended to ``discoveries.csv`` (hme.train.discoveries)."""
+        are appended to ``discoveries.csv`` (hme.fetch.discoveries)."""
         self.social.allowed = False  # no social episode during warm-up
         self._warming_up = True
         warmup = self.settings.warmup_episodes
@@ -635,7 +662,7 @@ class FetchTrainer:
             "social": self.social.state_dict(),
             "probe": None if self._probe is None else self._probe._asdict(),
             **({} if self.starts is None else {"starts": self.starts.state_dict()}),
-            **({} if self._overlap is None else {"overlap": self._overlap.state_dict()}),
+            **({"overlap": loop_state} if (loop_state := self.loop.state_dict()) else {}),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -666,14 +693,12 @@ class FetchTrainer:
                     "starts: resume it with the starts it was trained with"
                 )
             self.starts.load_state_dict(state["starts"])
-        if self._overlap is not None and "overlap" in state:  # a sequential checkpoint has none
-            self._overlap.load_state_dict(state["overlap"])
+        if "overlap" in state:  # a sequential checkpoint has none
+            self.loop.load_state_dict(state["overlap"])
 
     def close(self) -> None:
-        if hasattr(self.social.partner, "close"):
-            self.social.partner.close()
-        if self._overlap is not None:
-            self._overlap.close()
+        self.social.partner.close()
+        self.loop.close()
         if self._parallel is not None:
             self._parallel.close()
             self._parallel = None

@@ -1,4 +1,4 @@
-"""A person in the place of the maze partner (:class:`~hme.goals.maze_partner.MazeSocialPartner`).
+"""A person in the place of the maze partner (:class:`~hme.partners.maze.MazeSocialPartner`).
 
 :class:`HumanMazePartner` answers the two questions of the maze protocol through the page, and leaves
 everything else (what the partner observes, its counters, its state) to the simulated partner it wraps:
@@ -21,12 +21,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hme.human.broker import AnswerError, WrappedPartnerState
+from hme.partners.human.broker import AnswerError, WrappedPartnerState
 
 if TYPE_CHECKING:
     from hme.envs.maze_layouts import MazeLayout
-    from hme.goals.maze_partner import MazeSocialPartner
-    from hme.human.service import HumanService
+    from hme.partners.human.service import HumanService
+    from hme.partners.maze import MazeSocialPartner
+    from hme.partners.registry import PartnerSetup
 
 
 def maze_world(layout: MazeLayout, chain_length: int) -> dict[str, Any]:
@@ -98,9 +99,9 @@ class HumanMazePartner(WrappedPartnerState):
 
     # ------------------------------------------------------------------ the trainer's hooks
 
-    def begin_cycle(self) -> None:
-        """A new cycle: a fresh wait budget; the page shows what the agent knows now."""
-        self.service.begin_cycle(self.knowledge())
+    def begin_cycle(self, show: bool = True) -> None:
+        """A new cycle: a fresh wait budget; with ``show``, the page shows what the agent knows now."""
+        self.service.begin_cycle(self.knowledge() if show else None)
 
     def close(self) -> None:
         self.service.close()
@@ -176,13 +177,16 @@ class HumanMazePartner(WrappedPartnerState):
         return list(answer)
 
 
-def human_maze_partner(trainer: Any, config: Any, context: Any) -> HumanMazePartner:
-    """Wrap ``trainer.partner`` for a run whose ``partner.kind`` is ``human``."""
-    from hme.human.service import HumanService
+def human_maze_partner(simulated: MazeSocialPartner, setup: PartnerSetup) -> HumanMazePartner:
+    """The partner of a maze run whose ``partner.kind`` is ``human`` (registered in
+    :data:`hme.partners.registry.PARTNER_FACTORIES`); ``setup.world`` is the run's maze layout."""
+    from hme.envs.maze_layouts import MazeLayout
+    from hme.partners.human.service import HumanService
 
-    run_dir = None if context.paths is None else context.paths.root
-    service = HumanService(config.partner, run_dir, context.logger)
-    return HumanMazePartner(trainer.partner, trainer.layout, service, lambda: maze_knowledge(trainer))
+    if not isinstance(setup.world, MazeLayout):
+        raise TypeError(f"a human maze partner needs the run's MazeLayout as setup.world: {setup.world!r}")
+    service = HumanService(setup.config, setup.run_dir, setup.logger)
+    return HumanMazePartner(simulated, setup.world, service, setup.knowledge)
 
 
 __all__ = ["HumanMazePartner", "human_maze_partner", "maze_knowledge", "maze_world"]

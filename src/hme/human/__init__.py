@@ -1,6 +1,0 @@
-"""A person as the social partner, through a web page served by the run (docs/human_partner.md).
-
-:mod:`hme.human.config` (the ``partner`` section) is light; :mod:`hme.human.broker` (queries, waits,
-fallback, log) needs nothing beyond the standard library; :mod:`hme.human.server` imports FastAPI and
-uvicorn (the ``human`` extra) and is imported only when a run has a human partner.
-"""
