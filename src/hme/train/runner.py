@@ -38,6 +38,7 @@ from hme.train.run_dir import (
     build_checkpoint,
     load_checkpoint,
     read_config_json,
+    resume_config,
     run_logging,
     save_checkpoint,
     write_json,
@@ -646,3 +647,16 @@ def row_differences(run_dir: Path, epoch: int, metrics: Mapping[str, Any]) -> li
         elif not (float(value) == stored or (np.isnan(float(value)) and np.isnan(stored))):
             differences.append(f"{key}: {value!r} (row {stored!r})")
     return differences
+
+
+__all__ = [
+    "PROGRESS_KEYS",
+    "RunResult",
+    "build_trainer",
+    "check_device",
+    "evaluate_run",
+    "resume_config",
+    "row_differences",
+    "run",
+    "seed_global_rngs",
+]
