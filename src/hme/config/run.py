@@ -139,16 +139,21 @@ def allowed_keys(parent: Sequence[str], kind: str | None) -> list[str]:
     return list(model.model_fields) if model is not None else []
 
 
+def _child_model(model: type[BaseModel], part: str, kind: str | None) -> type[BaseModel] | None:
+    """The model of field ``part`` of ``model`` (None when it is a value): the one step of every walk of
+    the config tree, where the ``trainer`` section's model is the one registered for ``kind``."""
+    if model is RunConfig and part == "trainer":
+        return trainer_config_model(kind) if kind is not None else None
+    return _model_of_annotation(model.model_fields[part].annotation)
+
+
 def _model_at(path: tuple[str, ...], kind: str | None) -> type[BaseModel] | None:
     """The pydantic model reached by following ``path`` from :class:`RunConfig` (None for non-models)."""
     model: type[BaseModel] | None = RunConfig
     for part in path:
         if model is None or part not in model.model_fields:
             return None
-        if model is RunConfig and part == "trainer":
-            model = trainer_config_model(kind) if kind is not None else None
-        else:
-            model = _model_of_annotation(model.model_fields[part].annotation)
+        model = _child_model(model, part, kind)
     return model
 
 
@@ -206,10 +211,7 @@ def _leaf_annotation(path: tuple[str, ...], kind: str) -> Any:
             if model is RunConfig and part == "trainer":
                 raise ConfigError("--set needs a key inside the trainer section, e.g. trainer.<key>=value")
             return Annotated[(field.annotation, *field.metadata)] if field.metadata else field.annotation
-        if model is RunConfig and part == "trainer":
-            model = trainer_config_model(kind)
-        else:
-            model = _model_of_annotation(field.annotation)
+        model = _child_model(model, part, kind)
     raise AssertionError("unreachable: a path always has a last part")
 
 
@@ -255,10 +257,7 @@ def _set_path(data: dict[str, Any], path: tuple[str, ...], value: Any, kind: str
             child = {}
         node[part] = child
         node = child
-        if model is RunConfig and part == "trainer":
-            model = trainer_config_model(kind)
-        else:
-            model = _model_of_annotation(field.annotation) if field is not None else None
+        model = _child_model(model, part, kind) if model is not None and field is not None else None
     if isinstance(value, BaseModel):
         value = value.model_dump()
     node[path[-1]] = value
@@ -332,8 +331,7 @@ def _keys_of(model: type[BaseModel], prefix: tuple[str, ...], kind: str) -> list
     keys: list[ConfigKey] = []
     for name, field in model.model_fields.items():
         path = (*prefix, name)
-        child = trainer_config_model(kind) if model is RunConfig and name == "trainer" else None
-        child = child or _model_of_annotation(field.annotation)
+        child = _child_model(model, name, kind)
         if child is not None:
             keys.extend(_keys_of(child, path, kind))
             continue

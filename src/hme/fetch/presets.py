@@ -23,7 +23,7 @@ from functools import partial
 from typing import Any
 
 from hme.config.presets import register_preset, register_preset_family
-from hme.config.run import Scale
+from hme.config.run import Scale, deep_merge
 
 PAPER_EPISODES = 250_000
 """The paper's budget (§5)."""
@@ -113,15 +113,6 @@ def _authors_trainer() -> dict[str, Any]:
     return _fields({field: value for field, (_, value, _) in AUTHORS_CODE_DEVIATIONS.items()})
 
 
-def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in update.items():
-        out[key] = (
-            _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-        )
-    return out
-
-
 def individual_paper_text(scale: Scale) -> dict[str, Any]:
     """The individual GANGSTR agent exactly as the paper's text gives it (Table 4, Algorithm 1)."""
     if scale in _SCALE_SIZES:
@@ -138,14 +129,14 @@ def individual(scale: Scale) -> dict[str, Any]:
     """The individual GANGSTR agent with the departures learning needs (:data:`LEARNING_DEPARTURES`)."""
     base = individual_paper_text(scale)
     departures = _fields({field: value for field, (_, value, _) in LEARNING_DEPARTURES.items()})
-    return {**base, "trainer": _merge(base["trainer"], departures)}
+    return {**base, "trainer": deep_merge(base["trainer"], departures)}
 
 
 def individual_authors_code(scale: Scale) -> dict[str, Any]:
     """The individual agent as the authors' released code runs it (bugs fixed)."""
     trainer = _authors_trainer()
     if scale in _SCALE_SIZES:
-        sizes = _merge(trainer, _SCALE_SIZES[scale])
+        sizes = deep_merge(trainer, _SCALE_SIZES[scale])
         return {"epochs": SMALL_SCALE_EPOCHS, "checkpoint_every": 5, "trainer": sizes}
     # 2 000 episodes per epoch at W = 20 (docs/authors_code.md §6): 125 epochs make 250 000 episodes.
     return {"epochs": PAPER_EPISODES // (20 * 2 * 50), "checkpoint_every": 5, "trainer": trainer}
@@ -188,8 +179,8 @@ PAPER_WINDOW_EPISODES = 6000
 def _with_social(base: dict[str, Any], scale: Scale, **trainer: Any) -> dict[str, Any]:
     """``base`` (an individual preset) with HME's trainer sections merged in; N_e set for the scale."""
     window = {"tiny": TINY_WINDOW_EPISODES, "small": SMALL_WINDOW_EPISODES}.get(scale, PAPER_WINDOW_EPISODES)
-    update = _merge({"queries": {"window_episodes": window}}, trainer)
-    return {**base, "trainer": _merge(base["trainer"], update)}
+    update = deep_merge({"queries": {"window_episodes": window}}, trainer)
+    return {**base, "trainer": deep_merge(base["trainer"], update)}
 
 
 def hme(scale: Scale, beta: float = 50.0) -> dict[str, Any]:

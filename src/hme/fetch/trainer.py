@@ -52,7 +52,13 @@ from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.her import goal_statistics
 from hme.seeding import FetchStream, stream_rng
-from hme.train.trainer import CycleCallback, TrainerContext, evaluation_rng, register_trainer
+from hme.train.trainer import (
+    CycleCallback,
+    TrainerContext,
+    check_eval_options,
+    evaluation_rng,
+    register_trainer,
+)
 
 
 class FetchTrainerConfig(BaseModel):
@@ -584,14 +590,8 @@ class FetchTrainer:
         Starts and goals come from the run seed and ``options["epoch"]`` (``seed``: other ones), so
         ``hme eval`` of an epoch's checkpoint gives that epoch's row."""
         rng, options = evaluation_rng(self.seed, options)
-        unknown = sorted(set(options) - set(EVAL_OPTIONS))
-        if unknown:
-            raise ValueError(
-                f"unknown evaluation option(s) {', '.join(unknown)}; expected: {', '.join(EVAL_OPTIONS)}"
-            )
+        check_eval_options(options, EVAL_OPTIONS)
         goals = options.get("goals", "classes")
-        if goals not in EVAL_OPTIONS["goals"]:
-            raise ValueError(f"goals must be one of {', '.join(EVAL_OPTIONS['goals'])}, got {goals!r}")
         profile = Profile()
         evaluate = self.evaluator.evaluate_oracle if goals == "oracle" else self.evaluator.evaluate_classes
         started = time.perf_counter()

@@ -39,9 +39,15 @@ from hme.rl.config import (
     ReplayConfig,
     SACConfig,
 )
-from hme.train.trainer import CycleCallback, TrainerContext, evaluation_rng, register_trainer
+from hme.train.trainer import (
+    CycleCallback,
+    TrainerContext,
+    check_eval_options,
+    evaluation_rng,
+    register_trainer,
+)
 
-EVAL_OPTIONS = ("backend",)
+EVAL_OPTIONS = {"backend": ("numpy", "mujoco")}
 
 
 class MazeTrainerConfig(BaseModel):
@@ -361,12 +367,8 @@ class MazeTrainer:
         from hme.maze.episodes import evaluate_paths
 
         rng, options = evaluation_rng(self.seed, options)
-        unknown = sorted(set(options) - set(EVAL_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown evaluation option(s) {unknown}; accepted: {', '.join(EVAL_OPTIONS)}")
+        check_eval_options(options, EVAL_OPTIONS)
         backend = options.get("backend", self.config.eval_backend)
-        if backend not in ("numpy", "mujoco"):
-            raise ValueError(f"evaluation option backend must be 'numpy' or 'mujoco', got {backend!r}")
         t0 = time.perf_counter()
         start = self.layout.start_cell
         paths = self.graph.safest_paths_from(start)
@@ -388,7 +390,7 @@ class MazeTrainer:
             "coverage": self.graph.n_nodes / n_cells,
             "known_goals": len(self.memory),
             **{f"sr/cell{k}": float(s) for k, s in zip(self.layout.cell_ids.tolist(), scores, strict=True)},
-            "profile/eval": time.perf_counter() - t0,
+            "profile/evaluation": time.perf_counter() - t0,
         }
         return metrics
 

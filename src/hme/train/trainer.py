@@ -79,6 +79,21 @@ def evaluation_rng(
     return np.random.default_rng(np.random.SeedSequence(entropy)), own
 
 
+def check_eval_options(options: Mapping[str, Any], accepted: Mapping[str, tuple[str, ...]]) -> None:
+    """Refuse a trainer's own evaluation option that it does not take, or a value it does not accept,
+    with a ValueError naming the option and what is accepted (``accepted``: option -> its values)."""
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise ValueError(
+            f"unknown evaluation option(s) {', '.join(unknown)}; expected: {', '.join(accepted) or 'none'}"
+        )
+    for name, value in options.items():
+        if value not in accepted[name]:
+            raise ValueError(
+                f"evaluation option {name} must be one of {', '.join(accepted[name])}, got {value!r}"
+            )
+
+
 @dataclass(frozen=True)
 class TrainerContext:
     """What the runner hands a trainer at construction.
