@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ipaddress
 import socket
+import typing
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -20,7 +21,10 @@ SIMULATED = "simulated"
 """The hand-coded partner of the run's domain."""
 HUMAN = "human"
 """A person, through a web page served by the run."""
-PARTNER_KINDS: tuple[str, ...] = (SIMULATED, HUMAN)
+PartnerKind = Literal["simulated", "human"]
+"""The partner kinds a run may name (a new kind adds its name here and registers its factory with
+:func:`hme.partners.registry.register_partner`)."""
+PARTNER_KINDS: tuple[str, ...] = typing.get_args(PartnerKind)
 
 
 class PartnerConfig(BaseModel):
@@ -28,7 +32,7 @@ class PartnerConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    kind: Literal["simulated", "human"] = Field(
+    kind: PartnerKind = Field(
         "simulated",
         description="'simulated': the hand-coded partner; 'human': a person answers through a web page "
         "(docs/human_partner.md), the simulated partner answering what the person does not.",
