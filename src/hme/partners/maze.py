@@ -292,7 +292,7 @@ class MazeSocialPartner(PartnerHooks):
                 )
         return None
 
-    def record_proposal(self, kind: str, n: int = 1) -> None:
+    def count_proposals(self, kind: str, n: int = 1) -> None:
         """Count ``n`` goals of ``kind`` (frontier, terminal, beyond) proposed in this partner's place."""
         if kind not in self._proposals:
             raise ValueError(f"kind must be one of {', '.join(self._proposals)}, got {kind!r}")

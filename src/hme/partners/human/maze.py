@@ -143,7 +143,7 @@ class HumanMazePartner(WrappedPartnerState):
         answer = self.service.broker.ask("frontier", payload, validate, record, agent)
         if answer is None:
             return self.simulated.propose_frontier(current)
-        self.simulated.record_proposal(kind)
+        self.simulated.count_proposals(kind)
         return int(answer)
 
     def propose_beyond_chain(self, frontier: Hashable, length: int | None = None) -> list[int]:
@@ -173,7 +173,7 @@ class HumanMazePartner(WrappedPartnerState):
         answer = self.service.broker.ask("beyond", payload, validate, self._record(agent, origin), agent)
         if answer is None:
             return self.simulated.propose_beyond_chain(frontier, length)
-        self.simulated.record_proposal("beyond", len(answer))
+        self.simulated.count_proposals("beyond", len(answer))
         return list(answer)
 
 
