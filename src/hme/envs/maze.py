@@ -1,4 +1,4 @@
-"""Point mazes (paper Appendix A.1): the mujoco-maze point agent on two backends behind one interface.
+"""Point mazes (paper Appendix A.1): the batched simulator and the two Gymnasium envs on top of it.
 
 The agent is mujoco-maze's point as HMEpp uses it (docs/mazes.md §1.3): an action
 ``a = (forward, turn)`` in ``[-1, 1]²`` turns the heading by ``turn_scale · a[1]`` rad (wrapped once by
@@ -7,14 +7,15 @@ manual segment-vs-wall collision (radius 0.4, restitution 0.8) moves the point b
 crossed. Walls are therefore not MuJoCo contacts even in the original, which is why a pure-numpy backend
 reproduces them exactly.
 
-Backends (``backend=``):
+Modules: ``maze_layouts`` (the layouts as data) <- ``maze_collision`` (the wall rule) <- ``maze_physics``
+(the two backends) <- this one (``MazeConfig``, ``PointMazeSimulator``, ``PointMazeEnv``,
+``PointMazeVectorEnv``). The names of the lower modules stay importable from here.
 
-- ``"numpy"`` (default): vectorised kinematics + the vectorised collision; no velocities. Several times faster
-  per env step than MuJoCo once batched (``benchmarks/results/maze_env.md``).
-- ``"mujoco"``: the point model plus one box per wall square, built in code with ``mujoco.MjSpec``, one
-  ``MjData`` per env, stepped with ``mj_step`` (dt 0.02, RK4) between the teleport and the same collision.
-  What it adds: contact-induced velocities (the point's sphere and arrow touch walls that the 0.4 collision
-  radius allows) and the small position/heading drift they cause (one-step |Δxy| mean ≈ 2e-3 vs numpy).
+Backends (``backend=``, see ``hme.envs.maze_physics``):
+
+- ``"numpy"`` (default): vectorised kinematics + the vectorised collision; no velocities.
+- ``"mujoco"``: the point model plus one box per wall square, stepped with ``mj_step`` between the teleport
+  and the same collision; it adds contact-induced velocities and the small drift they cause.
 
 Velocity observations (``velocity_obs=``, dims 3-5 of the observation) — the choice that decides whether a
 policy transfers between backends (docs/mazes.md §4: a numpy-trained policy fed MuJoCo's contact velocities
@@ -40,7 +41,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -49,8 +50,54 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from hme.envs.maze_collision import COLLISION_RADIUS, MIN_MOVE, RESTITUTION, WallCollider
 from hme.envs.maze_layouts import MAZE_NAMES, NO_CELL, MazeLayout, get_layout
+from hme.envs.maze_physics import (
+    BACKEND_CLASSES,
+    MAZE_HEIGHT,
+    POINT_MJCF,
+    TIMESTEP,
+    VELOCITY_LIMIT,
+    MujocoPointBackend,
+    NumpyPointBackend,
+    build_point_maze_model,
+    point_move,
+    wrap_heading,
+)
 from hme.envs.seeding import per_env_seeds
+
+__all__ = [
+    "ACTION_DIM",
+    "BACKENDS",
+    "COLLISION_RADIUS",
+    "EVAL_SUCCESS_DISTANCE",
+    "GOAL_DIM",
+    "GRAPH_SUCCESS",
+    "INIT_HEADING_NOISE",
+    "INIT_VELOCITY_STD",
+    "MAZE_HEIGHT",
+    "MIN_MOVE",
+    "OBS_DIM",
+    "POINT_MJCF",
+    "RESTITUTION",
+    "TIMESTEP",
+    "TRAIN_SUCCESS_DISTANCE",
+    "VELOCITY_LIMIT",
+    "VELOCITY_OBS",
+    "MazeConfig",
+    "MujocoPointBackend",
+    "NumpyPointBackend",
+    "ObsDict",
+    "PointMazeEnv",
+    "PointMazeSimulator",
+    "PointMazeVectorEnv",
+    "WallCollider",
+    "build_point_maze_model",
+    "goal_distance",
+    "point_move",
+    "resolve_layout",
+    "wrap_heading",
+]
 
 # --- constants (with where they come from) --------------------------------------------------------------
 
@@ -64,29 +111,11 @@ EVAL_SUCCESS_DISTANCE = 1.99
 GRAPH_SUCCESS = "same cell"
 """Semantic-graph success: the achieved cell equals the goal cell at the last step (HMEpp rollout.py)."""
 
-COLLISION_RADIUS = 0.4
-"""mujoco-maze ``PointEnv.RADIUS``: collision segments are pushed this far out of the wall squares."""
-
-RESTITUTION = 0.8
-"""mujoco-maze ``MazeEnv`` ``restitution_coef``: fraction of the reflected overshoot kept after a hit."""
-
-VELOCITY_LIMIT = 10.0
-"""mujoco-maze ``PointEnv.VELOCITY_LIMITS``: qvel is clipped to ±10 before each MuJoCo step."""
-
-TIMESTEP = 0.02
-"""point.xml ``<option timestep>``; also the dt of ``velocity_obs="delta"``."""
-
-MAZE_HEIGHT = 0.5
-"""mujoco-maze ``maze_height``: wall boxes are ``MAZE_HEIGHT / 2 · cell_size`` half-high."""
-
 INIT_HEADING_NOISE = 0.1
 INIT_VELOCITY_STD = 0.1
 """``PointEnv.reset_model``: qpos += U(±0.1), qvel += N(0, 0.1²) (x, y are then teleported to the start)."""
 
-MIN_MOVE = 1e-8
-"""mujoco-maze ``CollisionDetector.detect``: moves no longer than this never collide."""
-
-BACKENDS: tuple[str, ...] = ("numpy", "mujoco")
+BACKENDS: tuple[str, ...] = tuple(BACKEND_CLASSES)
 VELOCITY_OBS: tuple[str, ...] = ("zero", "delta", "physics")
 OBS_DIM, ACTION_DIM, GOAL_DIM = 6, 2, 2
 
@@ -94,15 +123,10 @@ ObsDict = dict[str, np.ndarray]
 _INFO_KEYS = ("cell", "goal_cell", "same_cell", "is_success")
 
 
-def wrap_heading(theta: np.ndarray) -> np.ndarray:
-    """Wrap once by 2π into [-π, π] as ``PointEnv.step`` does (enough for turns of at most π)."""
-    return np.where(theta < -np.pi, theta + 2 * np.pi, np.where(theta > np.pi, theta - 2 * np.pi, theta))
-
-
 def goal_distance(achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Euclidean distance over the last axis (any leading shape)."""
     d = np.asarray(achieved, dtype=float) - np.asarray(goal, dtype=float)
-    return np.sqrt(np.sum(d * d, axis=-1))
+    return cast(np.ndarray, np.sqrt(np.sum(d * d, axis=-1)))
 
 
 def _parse_choice(name: str, value: str, allowed: tuple[str, ...]) -> str:
@@ -120,312 +144,6 @@ def resolve_layout(maze: str | MazeLayout) -> MazeLayout:
             f"maze must be a name ({', '.join(MAZE_NAMES)}) or a MazeLayout, got {type(maze).__name__}"
         )
     return get_layout(maze)
-
-
-# --- wall collision (shared by both backends) -------------------------------------------------------------
-
-
-class WallCollider:
-    """mujoco-maze's manual collision, vectorised over a batch of moves.
-
-    For a move ``old → new`` that crosses collision segments, the nearest crossing ``p`` (first segment
-    on ties) is taken and the point goes to ``p + restitution · (reflect(new) − p)``, the reflection being
-    across that segment's line; if the move ``old → that position`` crosses a segment again, the point
-    stays at ``old``. Crossing tests count touching (``≤ 0``), as ``Line._intersect`` does.
-
-    Speed, with the result unchanged: a move with both ends strictly inside its cell's *clear box* (a box
-    around the cell that no segment enters) crosses nothing and is not tested at all. Any other move of
-    length ≤ ``reach`` from a point in cell ``c`` can only cross the few segments within ``reach`` of
-    ``c``'s square (at most 8 in the built-in mazes, against up to 284 in all), so it is tested against
-    its cell's candidate list, padded with a far-away segment that never crosses. Longer moves (MuJoCo
-    drift beyond ``reach``) and points outside every cell are tested against all segments. Candidates keep
-    the global segment order, so ties resolve exactly as with the full list.
-    """
-
-    def __init__(
-        self,
-        layout: MazeLayout,
-        radius: float = COLLISION_RADIUS,
-        restitution: float = RESTITUTION,
-        reach: float = 2.0,
-    ) -> None:
-        self.layout = layout
-        self.segments = layout.wall_segments(radius)
-        self.restitution, self.reach = float(restitution), float(reach)
-        never = np.array([[[1e9, 1e9], [1e9 + 1.0, 1e9]]])  # crossed by no move inside the maze
-        seg = np.concatenate([self.segments, never])  # (K + 1, 2, 2); index K = padding
-        p1, p2 = seg[:, 0], seg[:, 1]
-        v1 = p2 - p1
-        # per segment: p1x, p1y, p2x, p2y, v1x, v1y
-        self._params = np.concatenate([p1, p2, v1], axis=1)  # (K + 1, 6)
-        self._p1, self._v1, self._v1_sq = p1, v1, np.sum(v1**2, axis=1)
-        lo, hi = seg.min(axis=1), seg.max(axis=1)
-        reach_box = layout.cell_size / 2 + self.reach
-        lists = [[]]  # NO_CELL row: unused (full test)
-        for c in layout.centres:
-            near = np.all((hi[:-1] >= c - reach_box) & (lo[:-1] <= c + reach_box), axis=1)
-            lists.append(np.flatnonzero(near))
-        width = max(1, max(len(ids) for ids in lists))
-        table = np.full((layout.num_cells + 1, width), len(seg) - 1, dtype=np.int64)
-        for c, ids in enumerate(lists):
-            table[c, : len(ids)] = ids
-        # gathered per move as one (B, 6, width) block: p1x, p1y, p2x, p2y, v1x, v1y
-        self._candidate_params = np.ascontiguousarray(np.swapaxes(self._params[table], 1, 2))
-        self._all_params = self._params[:-1].T[None]  # (1, 6, K)
-        self._candidates = table
-        self._clear_boxes = self._clear_boxes_per_cell(lo[:-1], hi[:-1])
-
-    def _clear_boxes_per_cell(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """(N + 1, 4) boxes ``(xmin, ymin, xmax, ymax)`` around each cell with no segment inside them.
-
-        A move with both ends strictly inside its cell's box crosses nothing (the box is convex), so it
-        needs no segment test. Each box starts as the cell square grown by ``reach`` and is cut back to
-        every segment that still enters it, nearest first (segment lines are at least ``s/2 - radius``
-        from a cell centre, so the centre stays inside). Row ``NO_CELL`` is empty: always tested.
-        """
-        boxes = np.empty((self.layout.num_cells + 1, 4))
-        boxes[NO_CELL] = (np.inf, np.inf, -np.inf, -np.inf)
-        grow = self.layout.cell_size / 2 + self.reach
-        for cell, centre in enumerate(self.layout.centres, start=1):
-            box_lo, box_hi = centre - grow, centre + grow
-            axis = np.where(lo[:, 0] == hi[:, 0], 0, 1)  # the coordinate each segment's line fixes
-            offset = np.abs(lo[np.arange(len(lo)), axis] - centre[axis])
-            for k in np.argsort(offset, kind="stable"):
-                a, other = axis[k], 1 - axis[k]
-                line = lo[k, a]
-                if not (box_lo[a] < line < box_hi[a]):
-                    continue
-                if max(lo[k, other], box_lo[other]) >= min(hi[k, other], box_hi[other]):
-                    continue  # the segment misses the box (or only touches its boundary)
-                if line > centre[a]:
-                    box_hi[a] = line
-                else:
-                    box_lo[a] = line
-            boxes[cell] = (*box_lo, *box_hi)
-        return boxes
-
-    def _needs_test(self, old: np.ndarray, new: np.ndarray, old_cells: np.ndarray) -> np.ndarray:
-        """Rows whose move is not inside its cell's clear box (the only ones that can cross a segment)."""
-        box = self._clear_boxes[old_cells]
-        lo, hi = box[:, :2], box[:, 2:]
-        inside = (old > lo) & (old < hi) & (new > lo) & (new < hi)
-        return np.flatnonzero(~inside.all(axis=1))
-
-    @staticmethod
-    def _nearest(old: np.ndarray, new: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index (into the last axis of ``params``, (B or 1, 6, M)) and ``t`` of the nearest crossing."""
-        p1x, p1y, p2x, p2y, v1x, v1y = (params[:, i] for i in range(6))
-        ax, ay = old[:, 0:1], old[:, 1:2]
-        bx, by = new[:, 0:1], new[:, 1:2]
-        v2x, v2y = bx - ax, by - ay
-        c_old = v1x * (ay - p1y) - v1y * (ax - p1x)  # cross(v1, old - p1)
-        c_new = v1x * (by - p1y) - v1y * (bx - p1x)  # cross(v1, new - p1)
-        d_p1 = v2x * (p1y - ay) - v2y * (p1x - ax)  # cross(v2, p1 - old)
-        d_p2 = v2x * (p2y - ay) - v2y * (p2x - ax)  # cross(v2, p2 - old)
-        denom = c_old - c_new  # = cross(v2, v1); 0 for parallel moves
-        hit = (c_old * c_new <= 0.0) & (d_p1 * d_p2 <= 0.0) & (denom != 0.0)
-        hit &= (v2x * v2x + v2y * v2y) > MIN_MOVE**2
-        t = np.divide(c_old, denom, out=np.full(hit.shape, np.inf), where=hit)
-        nearest = np.argmin(t, axis=1)  # first index on ties, as the reference's strict <
-        return nearest, t[np.arange(len(t)), nearest]
-
-    def crossings(
-        self, old: np.ndarray, new: np.ndarray, old_cells: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """For moves ``(B, 2) → (B, 2)``: the nearest crossed segment and where along the move.
-
-        Returns ``(segment, t)``: ``segment`` (B,) int index into ``segments``, -1 where nothing is
-        crossed; ``t`` (B,), the crossing point being ``old + t · (new − old)`` (inf where none).
-        ``old_cells`` (the cell ids of ``old``) saves a ``cell_of`` when the caller has them.
-        """
-        if old_cells is None:
-            old_cells = self.layout.cell_of(old)
-        segment = np.full(len(old), -1, dtype=np.int64)
-        t = np.full(len(old), np.inf)
-        rows = self._needs_test(old, new, old_cells)
-        if rows.size == 0:
-            return segment, t
-        o, n, cells = old[rows], new[rows], old_cells[rows]
-        nearest, t_rows = self._nearest(o, n, self._candidate_params[cells])
-        seg_rows = self._candidates[cells, nearest]
-        d = n - o
-        far = np.flatnonzero((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] > self.reach**2) | (cells == NO_CELL))
-        if far.size:
-            seg_rows[far], t_rows[far] = self._nearest(o[far], n[far], self._all_params)
-        seg_rows[t_rows == np.inf] = -1
-        segment[rows], t[rows] = seg_rows, t_rows
-        return segment, t
-
-    def resolve(self, old: np.ndarray, new: np.ndarray, old_cells: np.ndarray | None = None) -> np.ndarray:
-        """Positions (B, 2) after the collision rule for moves ``old → new`` (rows without a hit: ``new``)."""
-        if old_cells is None:
-            old_cells = self.layout.cell_of(old)
-        segment, t = self.crossings(old, new, old_cells)
-        rows = np.flatnonzero(segment >= 0)
-        if rows.size == 0:
-            return new
-        out = new.copy()
-        o, n, k = old[rows], new[rows], segment[rows]
-        point = o + t[rows, None] * (n - o)
-        p1, v1 = self._p1[k], self._v1[k]
-        projection = p1 + v1 * (np.sum((n - p1) * v1, axis=1) / self._v1_sq[k])[:, None]
-        reflection = 2.0 * projection - n
-        bounced = point + self.restitution * (reflection - point)
-        again, _ = self.crossings(o, bounced, old_cells[rows])
-        out[rows] = np.where((again >= 0)[:, None], o, bounced)
-        return out
-
-
-# --- backends ---------------------------------------------------------------------------------------------
-
-
-def point_move(qpos: np.ndarray, forward: np.ndarray, turn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``PointEnv.step``'s kinematics for a batch: the new heading (turn, wrapped once) and the position
-    ``forward`` units along it, before physics and walls. Returns ``(heading (B,), xy (B, 2))``."""
-    heading = wrap_heading(qpos[:, 2] + turn)
-    xy = np.empty((len(qpos), 2))
-    np.multiply(np.cos(heading), forward, out=xy[:, 0])
-    np.multiply(np.sin(heading), forward, out=xy[:, 1])
-    xy += qpos[:, :2]
-    return heading, xy
-
-
-class NumpyPointBackend:
-    """Batched point kinematics without physics: exact walls, no velocities (docs/mazes.md §4)."""
-
-    name = "numpy"
-
-    def __init__(self, layout: MazeLayout, num_envs: int, collider: WallCollider) -> None:
-        self.layout, self.num_envs, self.collider = layout, num_envs, collider
-        self.qpos = np.zeros((num_envs, 3))  # x, y, heading
-        self.qvel = np.zeros((num_envs, 3))  # always 0: there is no dynamics to produce velocities
-
-    def teleport(self, mask: np.ndarray, heading: np.ndarray | None, qvel: np.ndarray | None) -> None:
-        """Put the masked envs at the start cell centre; optionally set their heading / velocity."""
-        self.qpos[mask, :2] = 0.0
-        if heading is not None:
-            self.qpos[mask, 2] = heading
-
-    def step(self, forward: np.ndarray, turn: np.ndarray, cells: np.ndarray) -> None:
-        """One env step for every env (``cells``: current cell ids): turn, teleport forward, collide."""
-        heading, new = point_move(self.qpos, forward, turn)
-        old = self.qpos[:, :2]
-        qpos = np.empty_like(self.qpos)
-        qpos[:, :2] = self.collider.resolve(old, new, cells)
-        qpos[:, 2] = heading
-        self.qpos = qpos
-
-
-POINT_MJCF = """
-<mujoco model="point_maze">
-  <compiler inertiafromgeom="true" angle="degree" coordinate="local"/>
-  <option timestep="0.02" integrator="RK4"/>
-  <default>
-    <joint limited="false" armature="0" damping="0"/>
-    <geom condim="3" conaffinity="0" margin="0" friction="1.0 0.5 0.5" rgba="0.8 0.6 0.4 1" density="100"/>
-  </default>
-  <worldbody>
-    <light directional="true" cutoff="100" exponent="1" diffuse="1 1 1" specular=".1 .1 .1" pos="0 0 1.3"
-           dir="-0 0 -1.3"/>
-    <geom name="floor" pos="0 0 0" size="40 40 40" type="plane" conaffinity="1" rgba="0.8 0.9 0.8 1"
-          condim="3"/>
-    <body name="torso" pos="0 0 0">
-      <geom name="pointbody" type="sphere" size="0.5" pos="0 0 0.5" rgba="0.8 0.4 0.1 1"
-            solimp="0.9 0.99 0.001"/>
-      <geom name="pointarrow" type="box" size="0.5 0.1 0.1" pos="0.6 0 0.5" rgba="0.8 0.4 0.1 1"
-            solimp="0.9 0.99 0.001"/>
-      <joint name="ballx" type="slide" axis="1 0 0" pos="0 0 0"/>
-      <joint name="bally" type="slide" axis="0 1 0" pos="0 0 0"/>
-      <joint name="rot" type="hinge" axis="0 0 1" pos="0 0 0" limited="false"/>
-    </body>
-    <site name="goal_site0" pos="1.0 0.0 0.0" rgba="0.7 0.1 0.1 1" size="0.4"/>
-  </worldbody>
-  <actuator>
-    <motor joint="ballx" ctrlrange="-1 1" ctrllimited="true"/>
-    <motor joint="rot" ctrlrange="-0.25 0.25" ctrllimited="true"/>
-  </actuator>
-</mujoco>
-"""
-"""HMEpp env/assets/point.xml (textures dropped: they do not affect physics). The actuators are the
-original's "dummy actuators for providing ranges": ctrl is never written."""
-
-
-def build_point_maze_model(layout: MazeLayout) -> Any:
-    """The MuJoCo model of a maze: ``POINT_MJCF`` plus one wall box per ``#`` square (via ``MjSpec``).
-
-    Boxes are centred at ``(x, y, h)`` with half-sizes ``(s/2, s/2, h)``, ``h = MAZE_HEIGHT / 2 · s``,
-    ``contype = conaffinity = 1``, the other attributes from the default class, as ``MazeEnv.__init__``.
-    """
-    import mujoco
-
-    spec = mujoco.MjSpec.from_string(POINT_MJCF)
-    half = layout.cell_size / 2
-    height = MAZE_HEIGHT / 2 * layout.cell_size
-    for (i, j), (x, y) in zip(layout.wall_rowcol, layout.wall_centres, strict=True):
-        spec.worldbody.add_geom(
-            name=f"block_{i}_{j}",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            pos=[x, y, height],
-            size=[half, half, height],
-            contype=1,
-            conaffinity=1,
-            rgba=[0.4, 0.4, 0.4, 1.0],
-        )
-    return spec.compile()
-
-
-class MujocoPointBackend:
-    """One ``MjData`` per env on a shared ``MjModel`` (the fidelity path: loops over worlds in Python)."""
-
-    name = "mujoco"
-
-    def __init__(self, layout: MazeLayout, num_envs: int, collider: WallCollider) -> None:
-        import mujoco
-
-        self._mujoco = mujoco
-        self.layout, self.num_envs, self.collider = layout, num_envs, collider
-        self.model = build_point_maze_model(layout)
-        self.datas = [mujoco.MjData(self.model) for _ in range(num_envs)]
-        self.qpos = np.zeros((num_envs, 3))
-        self.qvel = np.zeros((num_envs, 3))
-
-    def teleport(self, mask: np.ndarray, heading: np.ndarray | None, qvel: np.ndarray | None) -> None:
-        """Put the masked envs at the start cell centre (HMEpp ``set_xy``); a full reset also sets
-        heading and velocity on freshly reset ``MjData``."""
-        self.qpos[mask, :2] = 0.0
-        if heading is not None:
-            self.qpos[mask, 2] = heading
-        if qvel is not None:
-            self.qvel[mask] = qvel
-        for b in np.flatnonzero(mask):
-            data = self.datas[b]
-            if heading is not None:
-                self._mujoco.mj_resetData(self.model, data)
-            data.qpos[:] = self.qpos[b]
-            data.qvel[:] = self.qvel[b]
-
-    def step(self, forward: np.ndarray, turn: np.ndarray, cells: np.ndarray) -> None:
-        """``PointEnv.step`` (teleport, clip qvel, ``mj_step``) per world, then the batched collision."""
-        heading, xy = point_move(self.qpos, forward, turn)
-        old = self.qpos[:, :2].copy()
-        target = np.concatenate([xy, heading[:, None]], axis=1)
-        qvel = np.clip(self.qvel, -VELOCITY_LIMIT, VELOCITY_LIMIT)
-        mj_step, model = self._mujoco.mj_step, self.model
-        stepped_q, stepped_v = np.empty_like(target), np.empty_like(qvel)
-        for b, data in enumerate(self.datas):
-            data.qpos[:] = target[b]
-            data.qvel[:] = qvel[b]
-            mj_step(model, data)
-            stepped_q[b] = data.qpos
-            stepped_v[b] = data.qvel
-        resolved = self.collider.resolve(old, stepped_q[:, :2], cells)
-        for b in np.flatnonzero(np.any(resolved != stepped_q[:, :2], axis=1)):
-            self.datas[b].qpos[:2] = resolved[b]
-        stepped_q[:, :2] = resolved
-        self.qpos, self.qvel = stepped_q, stepped_v
-
-
-_BACKEND_CLASSES = {"numpy": NumpyPointBackend, "mujoco": MujocoPointBackend}
 
 
 # --- the batched simulator both envs share ----------------------------------------------------------------
@@ -477,7 +195,7 @@ class PointMazeSimulator:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.config, self.layout, self.num_envs = config, config.layout, int(num_envs)
         collider = WallCollider(self.layout)
-        self.backend = _BACKEND_CLASSES[config.backend](self.layout, self.num_envs, collider)
+        self.backend = BACKEND_CLASSES[config.backend](self.layout, self.num_envs, collider)
         self.goals = np.zeros((self.num_envs, GOAL_DIM))
         self.goal_cells = np.full(self.num_envs, self.layout.start_cell, dtype=np.int64)
         self.cells = np.full(self.num_envs, self.layout.start_cell, dtype=np.int64)
@@ -492,7 +210,7 @@ class PointMazeSimulator:
         """``None`` → all envs; otherwise a (num_envs,) bool array."""
         if mask is None:
             return self._all
-        arr = np.asarray(mask)
+        arr: np.ndarray = np.asarray(mask)
         if arr.shape != (self.num_envs,) or arr.dtype != bool:
             raise ValueError(
                 f"reset_mask/mask must be a bool array of shape ({self.num_envs},), "
@@ -502,10 +220,11 @@ class PointMazeSimulator:
 
     def _rows_for(self, values: Any, mask: np.ndarray, tail: tuple[int, ...], what: str) -> np.ndarray:
         """Accept values for every env (num_envs, ...) or only for the masked ones (mask.sum(), ...)."""
-        arr = np.asarray(values)
+        arr: np.ndarray = np.asarray(values)
         n_masked = int(mask.sum())
         if arr.shape == (self.num_envs, *tail):
-            return arr[mask]
+            selected: np.ndarray = arr[mask]
+            return selected
         if arr.shape == (n_masked, *tail):
             return arr
         raise ValueError(
@@ -535,7 +254,7 @@ class PointMazeSimulator:
                     raise ValueError("random goals need the envs' generators")
                 top = self.layout.num_cells + 1
                 goal_cells = np.array(
-                    [rngs[b].integers(1, top) for b in np.flatnonzero(mask)], dtype=np.int64
+                    [rngs[int(b)].integers(1, top) for b in np.flatnonzero(mask)], dtype=np.int64
                 )
             cells = self._rows_for(goal_cells, mask, (), "goal_cells")
             xy = self.layout.centre_of(cells)
@@ -550,7 +269,7 @@ class PointMazeSimulator:
         only, drawn on both backends so that a seed gives the same headings whatever the backend)."""
         heading = qvel = None
         if rngs is not None:
-            rows = np.flatnonzero(mask)
+            rows = np.flatnonzero(mask).tolist()
             heading = np.array([rngs[b].uniform(-INIT_HEADING_NOISE, INIT_HEADING_NOISE) for b in rows])
             qvel = np.array([rngs[b].normal(0.0, INIT_VELOCITY_STD, size=3) for b in rows]).reshape(-1, 3)
         self.backend.teleport(mask, heading, qvel)
@@ -692,7 +411,7 @@ class PointMazeEnv(gym.Env):
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[ObsDict, dict]:
+    ) -> tuple[ObsDict, dict[str, Any]]:
         """Teleport to the start cell and set the goal (see the class docstring)."""
         super().reset(seed=seed)
         options = dict(options or {})
@@ -713,7 +432,7 @@ class PointMazeEnv(gym.Env):
         )
         return self._obs(), self._info()
 
-    def step(self, action: Any) -> tuple[ObsDict, float, bool, bool, dict]:
+    def step(self, action: Any) -> tuple[ObsDict, float, bool, bool, dict[str, Any]]:
         """One env step; see the class docstring."""
         a = np.asarray(action, dtype=float)
         if a.shape != (ACTION_DIM,):
@@ -802,7 +521,7 @@ class PointMazeVectorEnv(VectorEnv):
 
     def reset(
         self, *, seed: int | Sequence[int] | np.ndarray | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[ObsDict, dict]:
+    ) -> tuple[ObsDict, dict[str, Any]]:
         """Teleport the masked envs to the start cell and set their goals (see the class docstring).
 
         ``seed`` is an int (env k gets ``seed + k``, as ``SyncVectorEnv`` and the Fetch vector env do, so
@@ -829,7 +548,7 @@ class PointMazeVectorEnv(VectorEnv):
         sim.set_goals(mask, goals=options.get("goals"), goal_cells=options.get("goal_cells"), rngs=self._rngs)
         return sim.observation(), sim.info()
 
-    def step(self, actions: Any) -> tuple[ObsDict, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def step(self, actions: Any) -> tuple[ObsDict, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """One step of every env; see the class docstring for what comes back."""
         if not self._initialised:
             raise gym.error.ResetNeeded("call reset() before step()")
