@@ -47,7 +47,10 @@ class LoadedRun:
         agent = getattr(self.trainer, "agent", None)
         if agent is None:
             raise TypeError(f"the trainer of kind {self.config.kind!r} has no policy to act with")
-        return agent.act(np.atleast_2d(obs), np.atleast_2d(achieved), np.atleast_2d(goal), deterministic)
+        result: np.ndarray = agent.act(
+            np.atleast_2d(obs), np.atleast_2d(achieved), np.atleast_2d(goal), deterministic
+        )
+        return result
 
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
         """The trainer's evaluation (``None``: as in training; ``{"goals": "oracle"}``: oracle coverage).

@@ -79,6 +79,9 @@ class CompetenceEstimator(nn.Module):
             the actor and critic of :mod:`hme.rl.networks`).
     """
 
+    edge_identity: torch.Tensor
+    object_masks: torch.Tensor
+
     def __init__(self, n_blocks: int, config: CompetenceConfig | None = None, seed: int = 0) -> None:
         super().__init__()
         self.config = config or CompetenceConfig()
@@ -120,7 +123,8 @@ class CompetenceEstimator(nn.Module):
             ],
             dim=-1,
         )
-        return self.readout(self.trunk(edges)).squeeze(-1)
+        raw: torch.Tensor = self.readout(self.trunk(edges))
+        return raw.squeeze(-1)
 
     def to_competence(self, raw: torch.Tensor) -> torch.Tensor:
         """Raw outputs -> competence in [0, 1]: sigmoid of a logit, or clip(V / N, 0, 1)."""

@@ -74,7 +74,8 @@ def argmax_random_ties(scores: np.ndarray, rng: np.random.Generator) -> np.ndarr
     filled = np.where(np.isnan(scores), -np.inf, scores)
     best = filled.max(axis=1, keepdims=True)
     keys = _check_rng(rng).random(scores.shape)
-    return np.argmax(np.where(filled == best, keys, -1.0), axis=1)
+    result: np.ndarray = np.argmax(np.where(filled == best, keys, -1.0), axis=1)
+    return result
 
 
 def select_lp_goals(
@@ -101,7 +102,8 @@ def select_lp_goals(
     if n_goals == 0:
         return candidates[:, 0]
     picks = argmax_random_ties(np.abs(goal_lp[candidates]), rng)
-    return candidates[np.arange(n_goals), picks]
+    result: np.ndarray = candidates[np.arange(n_goals), picks]
+    return result
 
 
 def value_disagreement(q_values: np.ndarray) -> np.ndarray:
@@ -109,7 +111,8 @@ def value_disagreement(q_values: np.ndarray) -> np.ndarray:
     q_values = np.asarray(q_values, dtype=np.float64)
     if q_values.ndim < 2 or q_values.shape[0] < 2:
         raise ValueError(f"q_values must be (E, ...) with an ensemble of E >= 2, got shape {q_values.shape}")
-    return q_values.std(axis=0)
+    result: np.ndarray = q_values.std(axis=0)
+    return result
 
 
 def softmax_sample(scores: np.ndarray, n: int, temperature: float, rng: np.random.Generator) -> np.ndarray:
@@ -148,7 +151,8 @@ def select_vds_goals(
             f"q_values must have shape (E, {candidates.size}) for {candidates.size} candidates, "
             f"got {q_values.shape}"
         )
-    return candidates[softmax_sample(value_disagreement(q_values), n_goals, temperature, rng)]
+    result: np.ndarray = candidates[softmax_sample(value_disagreement(q_values), n_goals, temperature, rng)]
+    return result
 
 
 def least_visited_draws(visits: np.ndarray, n: int, pool: int, rng: np.random.Generator) -> np.ndarray:
@@ -163,7 +167,8 @@ def least_visited_draws(visits: np.ndarray, n: int, pool: int, rng: np.random.Ge
     pool = min(_check_count(pool, "pool", 1), visits.size)
     noisy = visits[None, :] + rng.random((_check_count(n, "n"), visits.size))
     ranked = np.argpartition(noisy, pool - 1, axis=1)[:, :pool]
-    return ranked[np.arange(ranked.shape[0]), rng.integers(0, pool, size=ranked.shape[0])]
+    result: np.ndarray = ranked[np.arange(ranked.shape[0]), rng.integers(0, pool, size=ranked.shape[0])]
+    return result
 
 
 def select_stepping_stones(

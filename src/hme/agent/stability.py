@@ -54,4 +54,5 @@ def reached_stably(achieved: np.ndarray, window: int = STABILITY_WINDOW) -> np.n
         )
     tail = achieved[:, -window:]
     same = tail == tail[:, -1:]
-    return same.reshape(same.shape[0], -1).all(axis=1)
+    result: np.ndarray = same.reshape(same.shape[0], -1).all(axis=1)
+    return result

@@ -45,6 +45,8 @@ class QEnsemble(nn.Module):
         target_update_interval: soft-update the targets every this many steps (the agent's).
     """
 
+    steps: torch.Tensor
+
     def __init__(self, critics: Sequence[TwinCritic], polyak: float, target_update_interval: int) -> None:
         super().__init__()
         if len(critics) < 2:
@@ -99,8 +101,8 @@ class QEnsemble(nn.Module):
         """Count the step; every ``target_update_interval`` steps, the Polyak step of the targets."""
         self.steps += 1
         if int(self.steps) % self.target_update_interval == 0:
-            online = list(self.members.parameters())
-            targets = list(self.targets.parameters())
+            online: list[torch.Tensor] = list(self.members.parameters())
+            targets: list[torch.Tensor] = list(self.targets.parameters())
             torch._foreach_mul_(targets, self.polyak)
             torch._foreach_add_(targets, online, alpha=1.0 - self.polyak)
 

@@ -106,7 +106,8 @@ def train(
     from rich.console import Console
 
     from hme.config.presets import resolve
-    from hme.train.runner import resume_config, run
+    from hme.train.run_dir import resume_config
+    from hme.train.runner import run
 
     console = Console(stderr=True)
 

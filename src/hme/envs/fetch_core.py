@@ -120,7 +120,8 @@ def grip_velocity(world: WorldArrays, ids: SceneIds) -> np.ndarray:
     point = world.site_xpos[:, ids.grip_site]
     lever = np.cross(axis, point[:, None, :] - world.xanchor[:, ids.grip_chain_joints])
     columns = np.where(ids.grip_chain_hinge[None, :, None], lever, axis)
-    return (columns * world.qvel[:, ids.grip_chain_dof, None]).sum(axis=1)
+    result: np.ndarray = (columns * world.qvel[:, ids.grip_chain_dof, None]).sum(axis=1)
+    return result
 
 
 def block_positions(world: WorldArrays, ids: SceneIds) -> np.ndarray:
@@ -164,7 +165,8 @@ def compute_reward(achieved: np.ndarray, desired: np.ndarray, reward_type: str) 
         achieved, desired = np.asarray(achieved), np.asarray(desired)
         if achieved.shape[-1] != desired.shape[-1]:
             raise ValueError(f"achieved and desired differ in length: {achieved.shape} vs {desired.shape}")
-        return (achieved == desired).all(axis=-1).astype(np.float32)
+        result: np.ndarray = (achieved == desired).all(axis=-1).astype(np.float32)
+        return result
     raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
 
 

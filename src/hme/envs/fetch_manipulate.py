@@ -176,7 +176,8 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
     @property
     def goal(self) -> np.ndarray:
         """A copy of the current desired goal."""
-        return self._goal.copy()
+        result: np.ndarray = self._goal.copy()
+        return result
 
     # internals ----------------------------------------------------------------------------------
 

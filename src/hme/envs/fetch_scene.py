@@ -222,7 +222,8 @@ def scene_ids(model: mujoco.MjModel, n_blocks: int) -> SceneIds:
     """Resolve every index the env needs from a compiled scene with ``n_blocks`` blocks."""
 
     def joint_id(name: str) -> int:
-        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        result: int = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        return result
 
     grip_site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "robot0:grip")
     gripper_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot0:gripper_link")

@@ -73,7 +73,8 @@ def stack_base_clear(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.
     of three or more under the fingers' height."""
     grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
     xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
-    return np.linalg.norm(xy - grip, axis=-1) > GRIPPER_CLEARANCE_XY
+    result: np.ndarray = np.linalg.norm(xy - grip, axis=-1) > GRIPPER_CLEARANCE_XY
+    return result
 
 
 __all__ = [

@@ -242,7 +242,8 @@ class MazeLayout:
             raise ValueError(
                 f"maze {self.name!r}: cell ids must be integers in 1..{self.num_cells}, got {cell_ids!r}"
             )
-        return self.centres[ids - 1]
+        result: np.ndarray = self.centres[ids - 1]
+        return result
 
     @cached_property
     def _cell_grid(self) -> np.ndarray:

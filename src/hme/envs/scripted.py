@@ -220,7 +220,8 @@ class ScriptedExpert:
     @property
     def done(self) -> np.ndarray:
         """``(K,)``: the world finished its plan (the expert now holds still)."""
-        return self.phase == Phase.DONE
+        result: np.ndarray = self.phase == Phase.DONE
+        return result
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         """Actions ``(K, 4)`` (or ``(4,)`` for a 1-D observation) for the current observations."""
@@ -276,7 +277,8 @@ class ScriptedExpert:
 
     def _current_moves(self) -> np.ndarray:
         """``(K, 4)``: each world's current move (its last one once done)."""
-        return self.plans[np.arange(self.num_envs), np.minimum(self.move, self.n_moves - 1)]
+        result: np.ndarray = self.plans[np.arange(self.num_envs), np.minimum(self.move, self.n_moves - 1)]
+        return result
 
     def _geometry(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Held block position, its target, the travel height and the approach height of the current moves."""
@@ -319,7 +321,8 @@ class ScriptedExpert:
         ) / PALM_REACH  # (K, C, N, 2)
         dist = np.linalg.norm(offsets, axis=-1)
         dist = np.where((np.arange(self.n_blocks)[None] == block[:, None])[:, None, :], np.inf, dist)
-        return self._clear_candidates[np.argmax(dist.min(axis=2), axis=1)]
+        result: np.ndarray = self._clear_candidates[np.argmax(dist.min(axis=2), axis=1)]
+        return result
 
     def _free_side(self, blocks: np.ndarray, block: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """+1 or -1: the x side of ``ref`` farthest from the other blocks (and on the table)."""
@@ -336,7 +339,8 @@ class ScriptedExpert:
         dist = np.where(ignore[:, None, :], np.inf, dist).min(axis=2)
         on_table = (spots[..., 0] > _TABLE_X[0]) & (spots[..., 0] < _TABLE_X[1])
         score = np.where(on_table, dist, -1.0)
-        return sides[np.argmax(score, axis=1)]
+        result: np.ndarray = sides[np.argmax(score, axis=1)]
+        return result
 
     def _advance(
         self, grip: np.ndarray, held: np.ndarray, target: np.ndarray, safe_z: np.ndarray, hover_z: np.ndarray

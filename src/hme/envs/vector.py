@@ -263,7 +263,8 @@ class FetchManipulateVectorEnv(VectorEnv):
     def _goal_rows(self, goals: object, rows: np.ndarray, name: str) -> np.ndarray:
         array = np.asarray(goals)
         if array.ndim == 2 and array.shape[0] == self.num_envs:
-            return core.check_goals(array, self.n_blocks, (self.num_envs,))[rows]
+            result: np.ndarray = core.check_goals(array, self.n_blocks, (self.num_envs,))[rows]
+            return result
         if array.ndim == 2 and array.shape[0] == len(rows):
             return core.check_goals(array, self.n_blocks, (len(rows),))
         raise ValueError(

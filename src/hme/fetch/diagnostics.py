@@ -49,13 +49,17 @@ def held_blocks(observations: np.ndarray, n_blocks: int) -> np.ndarray:
     fingers = observations[..., 3:5]
     touching = np.abs(fingers.sum(axis=-1) - 2.0 * BLOCK_HALF_SIZE) <= FINGER_TOLERANCE
     near = np.linalg.norm(block_positions(observations, n_blocks) - grip, axis=-1) <= GRIP_RADIUS
-    return near & touching[..., None]
+    result: np.ndarray = near & touching[..., None]
+    return result
 
 
 def lifted(observations: np.ndarray, n_blocks: int) -> np.ndarray:
     """(K,) whether rollouts (K, T+1, O) lift some block at some step."""
     z = block_positions(observations, n_blocks)[..., 2]
-    return ((z >= BLOCK_REST_Z + LIFT_HEIGHT) & held_blocks(observations, n_blocks)).any(axis=(1, 2))
+    result: np.ndarray = ((z >= BLOCK_REST_Z + LIFT_HEIGHT) & held_blocks(observations, n_blocks)).any(
+        axis=(1, 2)
+    )
+    return result
 
 
 def tilted(observations: np.ndarray, achieved: np.ndarray, n_blocks: int) -> np.ndarray:
@@ -69,7 +73,8 @@ def tilted(observations: np.ndarray, achieved: np.ndarray, n_blocks: int) -> np.
     on_block = (above[..., :, None] & is_upper).any(axis=-2)  # (K, T+1, N): above some block
     low = z < BLOCK_REST_Z + LIFT_HEIGHT
     spurious = off_table & low & ~on_block & ~held_blocks(observations, n_blocks)
-    return spurious.any(axis=(1, 2))
+    result: np.ndarray = spurious.any(axis=(1, 2))
+    return result
 
 
 class LiftDiagnostics:

@@ -389,11 +389,13 @@ class FetchTrainer:
     # ------------------------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Stochastic policy actions for a batch (training)."""
-        return self.agent.act(obs, achieved, goal, deterministic=False)
+        result: np.ndarray = self.agent.act(obs, achieved, goal, deterministic=False)
+        return result
 
     def act_deterministic(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """tanh(mean) actions for a batch (evaluation)."""
-        return self.agent.act(obs, achieved, goal, deterministic=True)
+        result: np.ndarray = self.agent.act(obs, achieved, goal, deterministic=True)
+        return result
 
     def _random_act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)

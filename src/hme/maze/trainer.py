@@ -148,11 +148,13 @@ class MazeTrainer:
         networks = build_actor_critic(
             c.network, obs_dim=6, goal_dim=2, action_dim=2, seed=int(torch_seeds[0])
         )
+        #: the agent's normaliser of the (x, y) goals (a maze agent always has one)
+        self._goal_normalizer = RunningNormalizer(2, eps=c.normalizer.eps, clip=c.normalizer.clip)
         self.agent = SACAgent(
             networks,
             sac_config,
             RunningNormalizer(6, eps=c.normalizer.eps, clip=c.normalizer.clip),
-            RunningNormalizer(2, eps=c.normalizer.eps, clip=c.normalizer.clip),
+            self._goal_normalizer,
             seed=int(torch_seeds[1]),
         )
         self.replay = RolloutReplay(
@@ -204,7 +206,7 @@ class MazeTrainer:
         An all-deterministic batch (evaluation) draws no noise, so evaluating never changes training."""
         torch, agent = self._torch, self.agent
         device = agent.device
-        goal_norm = agent.goal_normalizer.normalize
+        goal_norm = self._goal_normalizer.normalize
         with torch.no_grad():
             o = torch.from_numpy(agent.obs_normalizer.normalize(obs)).to(device)
             g = torch.from_numpy(goal_norm(goal)).to(device)
@@ -212,11 +214,13 @@ class MazeTrainer:
             mean, log_std = agent.actor(o, a, g)
             deterministic = np.asarray(deterministic, dtype=bool)
             if deterministic.all():
-                return torch.tanh(mean).cpu().numpy()
+                result: np.ndarray = torch.tanh(mean).cpu().numpy()
+                return result
             noise = torch.randn(mean.shape, generator=agent.generator, device=device)
             explore = torch.from_numpy(~deterministic[:, None]).to(device)
             action = torch.tanh(torch.where(explore, mean + log_std.exp() * noise, mean))
-        return action.cpu().numpy()
+        sampled: np.ndarray = action.cpu().numpy()
+        return sampled
 
     # ------------------------------------------------------------------ training
 
@@ -233,7 +237,7 @@ class MazeTrainer:
             t2 = time.perf_counter()
             self.replay.store(batch.obs, batch.achieved, batch.goals, batch.actions)
             self.agent.obs_normalizer.update(batch.obs)
-            self.agent.goal_normalizer.update(batch.achieved)
+            self._goal_normalizer.update(batch.achieved)
             for _ in range(c.updates_per_cycle):
                 losses.append(
                     self.agent.update(self.sampler.sample(self.replay, c.sac.batch_size, self.her_rng))

@@ -62,7 +62,8 @@ def record_evaluation_episodes(
         if not path:
             raise ValueError(f"path {index} has no sub-goal")
         env.reset(seed=seed + index, options={"goal_cells": np.array([path[0]])})
-        poses, which = [], []
+        poses: list[np.ndarray] = []
+        which: list[np.ndarray] = []
         reached = True
         for position, cell in enumerate(path):
             episode = run_mini_episodes(env, policy, np.array([cell]), deterministic, steps)

@@ -27,6 +27,7 @@ next exchange raise with the learner's exit code.
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing
 import multiprocessing.connection
 import shutil
@@ -36,13 +37,15 @@ import traceback
 from collections.abc import Callable
 from datetime import timedelta
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 import torch.distributed as dist
 
 from hme.rl.her import TransitionBatch
 from hme.rl.sac import SACAgent, Shard, TensorBatch
+
+_T = TypeVar("_T")
 
 EXCHANGE_TIMEOUT_S = 600.0
 """Longest wait of one gloo exchange (a learner's first update includes its start-up)."""
@@ -61,7 +64,7 @@ def shard_rows(batch_size: int, learners: int, rank: int) -> slice:
 
 def _process_group(store_path: str, rank: int, learners: int) -> Any:
     """A gloo process group of its own (no global default group), met through a file store."""
-    store = dist.FileStore(store_path, learners)
+    store = dist.FileStore(store_path, learners)  # type: ignore[attr-defined]
     return dist.ProcessGroupGloo(store, rank, learners, timedelta(seconds=EXCHANGE_TIMEOUT_S))
 
 
@@ -241,7 +244,7 @@ class DataParallelUpdates:
         what = "; ".join(dead) if dead else "a learner process stopped answering"
         return f"data-parallel update failed: {what} (its error, if any, is printed above)"
 
-    def _checked(self, exchange: Callable[[], Any]) -> Any:
+    def _checked(self, exchange: Callable[[], _T]) -> _T:
         """Run ``exchange``; an error it raises while a learner process is dead names that process."""
         try:
             return exchange()
@@ -249,6 +252,12 @@ class DataParallelUpdates:
             if all(process.is_alive() for process in self._processes):
                 raise
             raise RuntimeError(self._failure()) from error
+
+    def _send_shard(self, packed: torch.Tensor, batch_size: int, rank: int) -> Any:
+        """Send learner ``rank`` its rows of the packed batch; returns the send's work handle."""
+        return self._group.send(
+            [packed[shard_rows(batch_size, self.learners, rank)].contiguous()], rank, _UPDATE_TAG
+        )
 
     def update(self, batch: TransitionBatch) -> dict[str, float]:
         """One data-parallel SAC update on ``batch`` (the full batch, as one learner would take it)."""
@@ -272,11 +281,7 @@ class DataParallelUpdates:
             self._announce = None
             self._connect()
         sends = [
-            self._checked(
-                lambda r=r: self._group.send(
-                    [packed[shard_rows(batch_size, self.learners, r)].contiguous()], r, _UPDATE_TAG
-                )
-            )
+            self._checked(functools.partial(self._send_shard, packed, batch_size, r))
             for r in range(1, self.learners)
         ]
         rows = shard_rows(batch_size, self.learners, 0)

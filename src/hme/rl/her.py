@@ -99,7 +99,8 @@ def configuration_reward(kind: ConfigurationReward | str) -> RewardFn:
 
 
 def _sparse_configuration_reward(next_achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    return (np.asarray(next_achieved) == np.asarray(goal)).all(axis=-1).astype(np.float32)
+    result: np.ndarray = (np.asarray(next_achieved) == np.asarray(goal)).all(axis=-1).astype(np.float32)
+    return result
 
 
 class _Draw(NamedTuple):
@@ -216,7 +217,8 @@ class MultiCriteriaRelabeler:
     def predicate_mask(self, selected_objects: np.ndarray) -> np.ndarray:
         """(B, D) predicates to relabel for (B, N) boolean selected objects: those concerning any of them."""
         selected = np.asarray(selected_objects, dtype=bool)
-        return (selected[:, :, None] & self.layout.object_masks[None]).any(axis=1)
+        result: np.ndarray = (selected[:, :, None] & self.layout.object_masks[None]).any(axis=1)
+        return result
 
     def sample(self, replay: RolloutReplay, batch_size: int, rng: np.random.Generator) -> TransitionBatch:
         """B transitions drawn uniformly over stored transitions (or their rollouts by outcome stratum, when

@@ -138,6 +138,9 @@ class GraphIndex(nn.Module):
 
     PREDICATES_PER_EDGE = 5
 
+    pair_predicates: torch.Tensor
+    edge_columns: torch.Tensor
+
     def __init__(self, n_blocks: int) -> None:
         super().__init__()
         lay = layout(n_blocks)
@@ -197,7 +200,8 @@ class _GNNTrunk(nn.Module):
         return torch.cat([objects, aggregated, globals_[:, None, :].expand(b, n, globals_.shape[-1])], dim=-1)
 
     def forward(self, node_inputs: torch.Tensor) -> torch.Tensor:
-        return self.node(node_inputs).sum(dim=1)
+        nodes: torch.Tensor = self.node(node_inputs)
+        return nodes.sum(dim=1)
 
 
 class GNNActor(Actor):
@@ -234,14 +238,13 @@ class GNNCritic(TwinCritic):
         edge_in = 2 * GraphIndex.PREDICATES_PER_EDGE + 2 * OBJECT_DIM
         message_dim = config.output_factor * edge_in
         self.edge = mlp([edge_in, config.hidden, message_dim], relu_last=True)
-        self.trunks = nn.ModuleList(
-            [
-                _GNNTrunk(message_dim, BODY_DIM + action_dim, config.hidden, config.output_factor)
-                for _ in range(2)
-            ]
-        )
+        trunks = [
+            _GNNTrunk(message_dim, BODY_DIM + action_dim, config.hidden, config.output_factor)
+            for _ in range(2)
+        ]
+        self.trunks = nn.ModuleList(trunks)
         self.readouts = nn.ModuleList(
-            [mlp([trunk.out_dim, config.hidden, 1], relu_last=False) for trunk in self.trunks]
+            [mlp([trunk.out_dim, config.hidden, 1], relu_last=False) for trunk in trunks]
         )
 
     def forward(
@@ -267,6 +270,10 @@ class RelationIndex(nn.Module):
     """
 
     PREDICATES_PER_EDGE = 4
+
+    first: torch.Tensor
+    second: torch.Tensor
+    pair_predicates: torch.Tensor
 
     def __init__(self, n_blocks: int) -> None:
         super().__init__()
@@ -319,7 +326,8 @@ class EdgeSelfAttention(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         scores = torch.matmul(self.query(x), self.key(x).transpose(-1, -2)) * self.scale
-        return self.dense(torch.matmul(scores.softmax(dim=-1), self.value(x)))
+        attended: torch.Tensor = self.dense(torch.matmul(scores.softmax(dim=-1), self.value(x)))
+        return attended
 
 
 class RelationTrunk(nn.Module):
@@ -332,7 +340,8 @@ class RelationTrunk(nn.Module):
         self.attention = EdgeSelfAttention(width)
 
     def forward(self, edge_inputs: torch.Tensor) -> torch.Tensor:
-        return self.attention(self.mp2(self.mp1(edge_inputs))).sum(dim=1)
+        attended: torch.Tensor = self.attention(self.mp2(self.mp1(edge_inputs)))
+        return attended.sum(dim=1)
 
 
 _RelationTrunk = RelationTrunk  # the name hme.agent.competence imports

@@ -183,8 +183,8 @@ class SACAgent:
             torch.optim.Adam(aux.module.parameters(), lr=aux.lr) for aux in self.auxiliaries
         ]
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
-        self._critic_params = list(self.critic.parameters())
-        self._target_params = list(self.critic_target.parameters())
+        self._critic_params: list[torch.Tensor] = list(self.critic.parameters())
+        self._target_params: list[torch.Tensor] = list(self.critic_target.parameters())
         self.updates = 0
 
     @property

@@ -74,7 +74,8 @@ def pack_configurations(configurations: np.ndarray, *, check: bool = True) -> np
     """
     array = as_configuration_array(configurations) if check else np.asarray(configurations)
     bits = (array > 0).astype(np.int64)
-    return bits @ _bit_weights(array.shape[-1])
+    result: np.ndarray = bits @ _bit_weights(array.shape[-1])
+    return result
 
 
 def unpack_configurations(codes: np.ndarray | Sequence[int] | int, n_blocks: int) -> np.ndarray:
@@ -217,7 +218,8 @@ def constraint_violations(configurations: np.ndarray, *, resting: bool = True) -
 def valid_configurations(configurations: np.ndarray, *, resting: bool = True) -> np.ndarray:
     """Bool array (...,): which configurations satisfy every semantic constraint."""
     violations = constraint_violations(configurations, resting=resting)
-    return ~np.logical_or.reduce(list(violations.values()))
+    result: np.ndarray = ~np.logical_or.reduce(list(violations.values()))
+    return result
 
 
 def resting_on_table(configurations: np.ndarray) -> np.ndarray:

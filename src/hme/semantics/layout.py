@@ -175,7 +175,8 @@ def incremental_reward(achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
     mismatch = achieved != desired  # (..., D)
     # block i is satisfied when none of its predicates mismatch
     wrong = (mismatch[..., None, :] & masks).any(axis=-1)  # (..., N)
-    return (~wrong).sum(axis=-1).astype(np.float32)
+    result: np.ndarray = (~wrong).sum(axis=-1).astype(np.float32)
+    return result
 
 
 def n_blocks_from_dim(dim: int) -> int:
