@@ -111,7 +111,9 @@ class LoadedRun:
             return env
 
         def grab() -> None:
-            frames.append(envs[0].render()[0])
+            rendered = envs[0].render()
+            assert rendered is not None, "an rgb_array env renders frames"
+            frames.append(rendered[0])
 
         settings = trainer.evaluator.settings  # type: ignore[attr-defined]
         evaluator = Evaluator(

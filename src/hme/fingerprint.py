@@ -71,7 +71,7 @@ def torch_part() -> str:
 def _torch_digest() -> str:
     import torch
 
-    from hme.rl.config import NetworkConfig, SACConfig
+    from hme.rl.config import NetworkConfig, NetworkKind, SACConfig
     from hme.rl.her import TransitionBatch
     from hme.rl.networks import build_actor_critic
     from hme.rl.normalizer import RunningNormalizer
@@ -80,7 +80,7 @@ def _torch_digest() -> str:
 
     n_blocks, batch_size, action_dim = 2, 1024, 4
     obs_dim, goal_dim = 10 + 15 * n_blocks, configuration_dim(n_blocks)
-    network = NetworkConfig(kind="gnn", hidden=64)
+    network = NetworkConfig(kind=NetworkKind.GNN, hidden=64)
     networks = build_actor_critic(network, obs_dim=obs_dim, goal_dim=goal_dim, action_dim=action_dim, seed=0)
     config = SACConfig(gamma=0.98, batch_size=batch_size)
     agent = SACAgent(networks, config, RunningNormalizer(obs_dim), seed=0)

@@ -36,7 +36,8 @@ def as_key_list(keys: Sequence[Hashable] | np.ndarray, name: str = "keys") -> li
     if isinstance(keys, np.ndarray):
         if keys.ndim != 1:
             raise ValueError(f"{name} must be a 1-D array of keys, got shape {keys.shape}")
-        return keys.tolist()
+        listed: list[Hashable] = keys.tolist()
+        return listed
     out = list(keys)
     for key in out:
         if not isinstance(key, Hashable) or isinstance(key, np.ndarray):

@@ -216,7 +216,7 @@ def select_stepping_stones(
 def _node_key(node: object) -> Hashable | None:
     """A partner node as a goal-memory key: a Configuration's integer code, other keys unchanged."""
     code = getattr(node, "code", None)
-    return int(code) if isinstance(code, int | np.integer) else node  # type: ignore[return-value]
+    return int(code) if isinstance(code, int | np.integer) else node
 
 
 __all__ = [

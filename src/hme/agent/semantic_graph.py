@@ -338,7 +338,7 @@ class SemanticGraph:
         reachable = np.flatnonzero(predecessors >= 0).tolist()
         paths = {start: [start]}
         for target in reachable:
-            paths[self._nodes[target]] = self._trace(predecessors, source, target)
+            paths[self._nodes[target]] = self._path_to(predecessors, source, target)
         return paths
 
     def safest_predecessors(self, start: Hashable) -> dict[Hashable, Hashable]:
@@ -501,7 +501,9 @@ class SemanticGraph:
 
     # ------------------------------------------------------------------ internals
 
-    def _pairs(self, starts, ends, caller: str) -> tuple[list[Hashable], list[Hashable]]:
+    def _pairs(
+        self, starts: Sequence[Hashable] | np.ndarray, ends: Sequence[Hashable] | np.ndarray, caller: str
+    ) -> tuple[list[Hashable], list[Hashable]]:
         start_list = as_key_list(starts, "starts")
         end_list = as_key_list(ends, "ends")
         if len(start_list) != len(end_list):
@@ -584,10 +586,12 @@ class SemanticGraph:
         return cached
 
     def _trace(self, predecessors: np.ndarray, source: int, target: int) -> Path | None:
-        if target == source:
-            return [self._nodes[source]]
-        if predecessors[target] < 0:
+        if target != source and predecessors[target] < 0:
             return None
+        return self._path_to(predecessors, source, target)
+
+    def _path_to(self, predecessors: np.ndarray, source: int, target: int) -> Path:
+        """The path to ``target``, which is ``source`` or has a predecessor."""
         indices = [target]
         while indices[-1] != source:
             indices.append(int(predecessors[indices[-1]]))

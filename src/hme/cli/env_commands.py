@@ -17,6 +17,8 @@ import typer
 from hme.cli.app import app, fail
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from hme.envs.scripted import ScriptedEpisode
 
 CAMERAS = ("closeup", "authors")
@@ -72,14 +74,18 @@ def record_scripted_video(
         raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
     moves = task_moves(task, n_blocks)
     out = Path(out) if out is not None else SCRIPTED_VIDEO_DIR / f"fetch_{task}_seed{seed}.mp4"
-    frames = []
+    frames: list[np.ndarray] = []
     env = FetchManipulateEnv(n_blocks=n_blocks, render_mode="rgb_array", width=size, height=size)
+
+    def grab(e: FetchManipulateEnv) -> None:
+        frame = e.render()
+        assert frame is not None, "an rgb_array env renders frames"
+        frames.append(frame)
+
     try:
         if camera == "closeup":
             env.camera = closeup_camera()
-        episode = run_scripted_episode(
-            env, moves, seed=seed, max_steps=max_steps, on_step=lambda e: frames.append(e.render())
-        )
+        episode = run_scripted_episode(env, moves, seed=seed, max_steps=max_steps, on_step=grab)
     finally:
         env.close()
     path = write_video(out, frames, fps=fps)

@@ -8,11 +8,14 @@ from __future__ import annotations
 import json
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from hme.cli.app import app
+
+if TYPE_CHECKING:
+    from hme.goals.spaces import GoalSpace
 
 goal_space_app = typer.Typer(
     help="Inspect and export the social partner's goal spaces (oracle, oracle-wl, minimal).",
@@ -56,7 +59,7 @@ def eval_goals(n_blocks: NBlocks = 5, as_json: AsJson = False) -> None:
     _print_table([*counts.items(), ("total", sum(counts.values()))])
 
 
-def _load(name: str, n_blocks: int):  # -> GoalSpace (imported lazily)
+def _load(name: str, n_blocks: int) -> GoalSpace:  # GoalSpace is imported lazily
     from hme.goals.spaces import load_goal_space
 
     try:

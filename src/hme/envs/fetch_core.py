@@ -216,7 +216,10 @@ def sample_block_xy(rngs: Sequence[np.random.Generator], n_blocks: int, center_x
     while pending.size:
         cands = (
             np.stack(
-                [rngs[w].uniform(-OBJ_RANGE, OBJ_RANGE, size=(_CANDIDATES_PER_DRAW, 2)) for w in pending]
+                [
+                    rngs[w].uniform(-OBJ_RANGE, OBJ_RANGE, size=(_CANDIDATES_PER_DRAW, 2))
+                    for w in pending.tolist()
+                ]
             )
             + np.asarray(center_xy)[:2]
         )

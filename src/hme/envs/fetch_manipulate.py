@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium
 import mujoco
@@ -77,7 +77,8 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
         v0: first version; dynamics of the authors' mujoco_py 2.1 runs (see docs/fetch_manipulate.md).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
+    # gymnasium declares ``metadata`` an instance variable
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 25}  # noqa: RUF012
 
     def __init__(
         self,
@@ -105,7 +106,8 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
         self._ids = scene.ids
         self._initial_state = scene.initial_state
         self._world = core.WorldArrays.of_data(self.data)
-        self.observation_space = observation_space(self.n_blocks)
+        # gymnasium types spaces.Dict as a space of dicts of spaces, not of the arrays it samples
+        self.observation_space = observation_space(self.n_blocks)  # type: ignore[assignment]
         self.action_space = action_space()
         self._goal = core.default_goals(self.n_blocks, 1)[0]
         self._frame_size = (width, height)
@@ -119,7 +121,7 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[ObsDict, dict]:
+    ) -> tuple[ObsDict, dict[str, Any]]:
         """Start an episode; ``options={"goal": configuration}`` sets the desired goal (else all -1)."""
         super().reset(seed=seed)
         options = dict(options or {})
@@ -139,7 +141,7 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
         obs = self._observation()
         return obs, self._info(obs)
 
-    def step(self, action: np.ndarray) -> tuple[ObsDict, float, bool, bool, dict]:
+    def step(self, action: np.ndarray) -> tuple[ObsDict, float, bool, bool, dict[str, Any]]:
         actions = core.check_actions(action, 1, batched=False)
         core.apply_actions(self._world, self._ids, actions)
         mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
@@ -192,5 +194,5 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
         }
 
     @staticmethod
-    def _info(obs: ObsDict) -> dict:
+    def _info(obs: ObsDict) -> dict[str, Any]:
         return {"is_success": bool(np.array_equal(obs["achieved_goal"], obs["desired_goal"]))}

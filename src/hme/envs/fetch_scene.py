@@ -230,13 +230,13 @@ def scene_ids(model: mujoco.MjModel, n_blocks: int) -> SceneIds:
     block_joints = [joint_id(f"object{i}:joint") for i in range(n_blocks)]
     fingers = [joint_id("robot0:r_gripper_finger_joint"), joint_id("robot0:l_gripper_finger_joint")]
 
-    chain = []
+    joints: list[int] = []
     body = int(model.site_bodyid[grip_site])
     while body > 0:
         start, count = model.body_jntadr[body], model.body_jntnum[body]
-        chain.extend(range(start + count - 1, start - 1, -1))
+        joints.extend(range(start + count - 1, start - 1, -1))
         body = int(model.body_parentid[body])
-    chain = np.array(chain[::-1], dtype=np.int64)
+    chain = np.array(joints[::-1], dtype=np.int64)
     kinds = model.jnt_type[chain]
     if not np.all((kinds == mujoco.mjtJoint.mjJNT_HINGE) | (kinds == mujoco.mjtJoint.mjJNT_SLIDE)):
         raise ValueError("the grip site's kinematic chain must consist of hinge and slide joints")

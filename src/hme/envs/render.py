@@ -19,9 +19,11 @@ import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
+from typing import TypedDict
 
 import mujoco
 import numpy as np
+import numpy.typing as npt
 
 from hme.envs.fetch_scene import VIEWER_CAMERA
 from hme.envs.headless_gl import GL_BACKENDS, gl_backend, missing_library_message
@@ -47,7 +49,7 @@ class RenderingUnavailableError(RuntimeError):
 def check_render_mode(render_mode: object) -> str | None:
     if render_mode not in RENDER_MODES:
         raise ValueError(f"render_mode must be one of {RENDER_MODES}, got {render_mode!r}")
-    return render_mode  # type: ignore[return-value]
+    return render_mode
 
 
 def _gl_context(backend: str, width: int, height: int) -> object:
@@ -84,7 +86,21 @@ def _gl_context(backend: str, width: int, height: int) -> object:
     return context
 
 
-CLOSEUP_CAMERA = {"lookat": (1.3, 0.75, 0.47), "distance": 1.2, "azimuth": 160.0, "elevation": -30.0}
+class CameraPose(TypedDict):
+    """The keyword arguments of :func:`viewer_camera`."""
+
+    lookat: tuple[float, float, float]
+    distance: float
+    azimuth: float
+    elevation: float
+
+
+CLOSEUP_CAMERA: CameraPose = {
+    "lookat": (1.3, 0.75, 0.47),
+    "distance": 1.2,
+    "azimuth": 160.0,
+    "elevation": -30.0,
+}
 """A closer view of the table than the authors' camera, for videos of the blocks."""
 
 
@@ -174,13 +190,13 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
     path = Path(path)
     if path.suffix.lower() not in VIDEO_SUFFIXES:
         raise ValueError(f"video file must end in one of {VIDEO_SUFFIXES}, got {str(path)!r}")
-    frames = [np.asarray(f, dtype=np.uint8) for f in frames]
-    if not frames:
+    images: list[npt.ArrayLike] = [np.asarray(f, dtype=np.uint8) for f in frames]
+    if not images:
         raise ValueError("write_video needs at least one frame")
     with atomic_path(path) as temp:
         if path.suffix.lower() == ".mp4":
             # yuv420p plays everywhere; it needs even sides, which macro_block_size 2 ensures.
-            with imageio.get_writer(
+            writer = imageio.get_writer(
                 temp,
                 format="FFMPEG",
                 mode="I",
@@ -188,11 +204,12 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
                 codec="libx264",
                 macro_block_size=2,
                 pixelformat="yuv420p",
-            ) as writer:
-                for frame in frames:
-                    writer.append_data(frame)
+            )
+            with writer:
+                for image in images:
+                    writer.append_data(image)
         else:
-            imageio.mimsave(temp, frames, format="GIF", duration=1000.0 / fps, loop=0)
+            imageio.mimsave(temp, images, format="GIF", duration=1000.0 / fps, loop=0)
     return path
 
 

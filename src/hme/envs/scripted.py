@@ -168,9 +168,10 @@ def structure_built(configurations: np.ndarray, moves: Sequence[Move], n_blocks:
     lay = layout(n_blocks)
     above, on_table = expected_relations(moves, n_blocks)
     configurations = np.asarray(configurations)
-    return (configurations[..., lay.above_slice] == above).all(axis=-1) & (
+    built: np.ndarray = (configurations[..., lay.above_slice] == above).all(axis=-1) & (
         configurations[..., lay.on_table_slice] == on_table
     ).all(axis=-1)
+    return built
 
 
 class ScriptedExpert:
@@ -191,7 +192,7 @@ class ScriptedExpert:
         moves: Sequence[Move] | np.ndarray,
         num_envs: int = 1,
         gain: float = 1.0,
-        center_xy: Sequence[float] = (1.3419, 0.7491),
+        center_xy: Sequence[float] | np.ndarray = (1.3419, 0.7491),
     ) -> None:
         self.n_blocks = check_n_blocks(n_blocks)
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any
 
 import mujoco
 import mujoco.batch
@@ -54,7 +54,8 @@ class FetchManipulateVectorEnv(VectorEnv):
             (``make_vec`` passes the registered 200); None never truncates. Nothing resets on its own.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
+    # gymnasium declares ``metadata`` an instance variable
+    metadata: dict[str, Any] = {  # noqa: RUF012
         "render_modes": ["rgb_array"],
         "render_fps": 25,
         "autoreset_mode": AutoresetMode.DISABLED,
@@ -128,7 +129,7 @@ class FetchManipulateVectorEnv(VectorEnv):
 
     def reset(
         self, *, seed: int | Sequence[int] | np.ndarray | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[ObsDict, dict]:
+    ) -> tuple[ObsDict, dict[str, Any]]:
         """Reset the worlds in ``options["reset_mask"]`` (default: all).
 
         ``seed`` is an int (world k gets ``seed + k``, as ``SyncVectorEnv`` does) or one seed per world;
@@ -144,8 +145,9 @@ class FetchManipulateVectorEnv(VectorEnv):
         seeds = self._seeds(seed)
         if seed is not None and not isinstance(seed, Sequence | np.ndarray):
             super().reset(seed=int(seed))
-        for k in rows if seeds is not None else ():
-            self._rngs[k] = seeding.np_random(seeds[k])[0]
+        if seeds is not None:
+            for k in rows:
+                self._rngs[k] = seeding.np_random(seeds[k])[0]
 
         goals = options.get("goals")
         if goals is None:
@@ -162,7 +164,7 @@ class FetchManipulateVectorEnv(VectorEnv):
         obs = self._observation()
         return obs, self._infos(obs)
 
-    def step(self, actions: np.ndarray) -> tuple[ObsDict, np.ndarray, np.ndarray, np.ndarray, dict]:
+    def step(self, actions: np.ndarray) -> tuple[ObsDict, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         clipped = core.check_actions(actions, self.num_envs, batched=True)
         core.apply_actions(self._world, self._ids, clipped)
         self.batch.step(nstep=self.n_substeps)
@@ -280,6 +282,6 @@ class FetchManipulateVectorEnv(VectorEnv):
         }
 
     @staticmethod
-    def _infos(obs: ObsDict) -> dict:
+    def _infos(obs: ObsDict) -> dict[str, Any]:
         success = (obs["achieved_goal"] == obs["desired_goal"]).all(axis=1)
         return {"is_success": success, "_is_success": np.ones_like(success)}

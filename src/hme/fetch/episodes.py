@@ -168,7 +168,7 @@ def explore_act(act: ActFn, exploring: np.ndarray, rng: np.random.Generator) -> 
 def fallen(observation: np.ndarray, n_blocks: int) -> np.ndarray:
     """(K,) whether any block's centre is below :data:`FALLEN_Z` (observation layout: z at 12 + 15 i)."""
     z = observation[:, 12 : 12 + 15 * n_blocks : 15]
-    return (z < FALLEN_Z).any(axis=1)
+    return np.asarray((z < FALLEN_Z).any(axis=1))
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ staged, so a killed and resumed run gives the rows of an uninterrupted one.
 from __future__ import annotations
 
 import concurrent.futures
+from concurrent.futures import ThreadPoolExecutor
 import copy
 import time
 from functools import partial
@@ -115,13 +116,13 @@ class OverlappedLoop:
 
     def __init__(self, agent: SACAgent, seed: int, ensemble: nn.Module | None = None) -> None:
         self.snapshot = PolicySnapshot(agent, seed, () if ensemble is None else (ensemble,))
-        self._pool: concurrent.futures.ThreadPoolExecutor | None = None
+        self._pool: ThreadPoolExecutor | None = None
 
     def acting(self, agent: SACAgent, ensemble: nn.Module | None) -> tuple[PolicySnapshot, nn.Module | None]:
         """Collection acts, and ``acl-vds`` scores its candidates, with the snapshot and its copies."""
         return self.snapshot, None if ensemble is None else self.snapshot.modules[0]
 
-    def _executor(self) -> concurrent.futures.ThreadPoolExecutor:
+    def _executor(self) -> ThreadPoolExecutor:
         """The collector thread. It sets the main thread's torch thread count for itself: OpenMP and MKL
         keep that count per thread, and a new thread left at the default (every CPU) ran the actor's
         matrix products on a team of spinning threads, 10x slower on 2 busy cores."""

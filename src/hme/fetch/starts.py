@@ -20,8 +20,9 @@ become known goals (and stepping stones the partner sees) or only those of copla
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, TypedDict
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -79,6 +80,14 @@ class StartsConfig(BaseModel):
             )
 
 
+class StartSamplerState(TypedDict):
+    """The sampler's checkpoint state: its generator's state, the start counts and ``lowered``."""
+
+    rng: Mapping[str, Any]
+    counts: np.ndarray
+    lowered: int
+
+
 @dataclass(frozen=True)
 class StartDraw:
     """What :meth:`StartSampler.draw` chose for the worlds it was given (aligned with them)."""
@@ -111,6 +120,8 @@ class StartSampler:
     def draw(self, clear: np.ndarray) -> StartDraw:
         """Start types for the worlds whose blocks' clearance from the gripper is ``clear`` ((n, N) bool,
         :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`)."""
+        n: int
+        blocks: int
         n, blocks = clear.shape
         c = self.config
         u = self.rng.random(n)
@@ -149,13 +160,13 @@ class StartSampler:
         out["starts/lowered"] = self.lowered
         return out
 
-    def state_dict(self) -> dict[str, object]:
+    def state_dict(self) -> StartSamplerState:
         return {"rng": self.rng.bit_generator.state, "counts": self.counts.copy(), "lowered": self.lowered}
 
-    def load_state_dict(self, state: dict[str, object]) -> None:
+    def load_state_dict(self, state: StartSamplerState) -> None:
         self.rng.bit_generator.state = state["rng"]
         self.counts = np.array(state["counts"], dtype=np.int64)
-        self.lowered = int(state["lowered"])  # type: ignore[call-overload]
+        self.lowered = int(state["lowered"])
 
 
 __all__ = ["COPLANAR", "HELD", "STACK", "START_NAMES", "StartDraw", "StartSampler", "StartsConfig"]

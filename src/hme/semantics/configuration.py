@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
+import numpy.typing as npt
 
 from hme.semantics.layout import check_n_blocks, layout, n_blocks_from_dim
 
@@ -140,7 +141,7 @@ def _all_relabelling_indices(n_blocks: int) -> np.ndarray:
     return gather
 
 
-def relabel_configurations(configurations: np.ndarray, permutations: object) -> np.ndarray:
+def relabel_configurations(configurations: np.ndarray, permutations: npt.ArrayLike) -> np.ndarray:
     """Relabel a batch (..., D) by each of P permutations: result (..., P, D), int8.
 
     A single permutation (shape (N,)) gives a result of the input's shape.

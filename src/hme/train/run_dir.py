@@ -242,8 +242,8 @@ class MetricsFile:
         writer.writerow(columns)
         for row in rows:
             writer.writerow([row.get(column) or "" for column in columns])
-        for row in last:
-            writer.writerow([format_value(row.get(column)) for column in columns])
+        for last_row in last:
+            writer.writerow([format_value(last_row.get(column)) for column in columns])
         atomic_write_text(self.path, buffer.getvalue())
         self.columns = columns
 

@@ -56,7 +56,7 @@ def create_app(broker: QueryBroker, token: str | None = None) -> FastAPI:
     def page(request: Request) -> Response:
         denied = refused(request)
         if denied is not None:
-            return HTMLResponse(f"<p>{denied.body.decode()}</p>", status_code=403)
+            return HTMLResponse(f"<p>{bytes(denied.body).decode()}</p>", status_code=403)
         return HTMLResponse((STATIC / "index.html").read_text(encoding="utf-8"))
 
     @app.get("/api/state", response_model=None)
