@@ -24,9 +24,9 @@ staged, so a killed and resumed run gives the rows of an uninterrupted one.
 from __future__ import annotations
 
 import concurrent.futures
-from concurrent.futures import ThreadPoolExecutor
 import copy
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import TYPE_CHECKING, Any
 
