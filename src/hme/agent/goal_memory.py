@@ -11,11 +11,15 @@ gathers.
 from __future__ import annotations
 
 from collections.abc import Hashable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
 STATE_VERSION = 1
+
+
+#: A goal key type (the keys of a memory, the nodes of a semantic graph).
+KeyT = TypeVar("KeyT", bound=Hashable)
 
 
 class GoalBatch(NamedTuple):
@@ -26,7 +30,18 @@ class GoalBatch(NamedTuple):
     goals: np.ndarray
 
 
-def as_key_list(keys: Sequence[Hashable] | np.ndarray, name: str = "keys") -> list[Hashable]:
+def integer_key(key: Hashable) -> int:
+    """An integer goal key (a node of an integer space, e.g. a maze cell id) as an int.
+
+    Raises:
+        TypeError: ``key`` is not an integer (a configuration or a generic key).
+    """
+    if not isinstance(key, int | np.integer):
+        raise TypeError(f"expected an integer goal key, got {type(key).__name__}: {key!r}")
+    return int(key)
+
+
+def as_key_list(keys: Sequence[KeyT] | np.ndarray, name: str = "keys") -> list[KeyT]:
     """Turn a 1-D array or sequence of hashable keys into a list of Python objects (numpy ints become ints).
 
     Raises:
@@ -36,7 +51,7 @@ def as_key_list(keys: Sequence[Hashable] | np.ndarray, name: str = "keys") -> li
     if isinstance(keys, np.ndarray):
         if keys.ndim != 1:
             raise ValueError(f"{name} must be a 1-D array of keys, got shape {keys.shape}")
-        listed: list[Hashable] = keys.tolist()
+        listed: list[KeyT] = keys.tolist()
         return listed
     out = list(keys)
     for key in out:

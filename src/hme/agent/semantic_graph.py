@@ -39,14 +39,14 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Hashable, Sequence
-from typing import Any, NamedTuple
+from typing import Any, Generic, NamedTuple
 
 import networkx as nx
 import numpy as np
 from scipy.sparse import csr_array
 from scipy.sparse.csgraph import dijkstra
 
-from hme.agent.goal_memory import as_key_list
+from hme.agent.goal_memory import KeyT, as_key_list
 
 EDGE_PRIOR = 0.5
 """SR of a new edge (Table 4, ``edge_prior``)."""
@@ -85,7 +85,7 @@ def edge_weight(sr: np.ndarray | float, eps: float = SR_EPS) -> np.ndarray:
     return -np.log(np.clip(np.asarray(sr, dtype=np.float64), eps, 1.0 - eps))
 
 
-def cap_path(path: Path, max_nodes: int) -> Path:
+def cap_path(path: list[KeyT], max_nodes: int) -> list[KeyT]:
     """Cap a path at ``max_nodes`` nodes: keep the start and the last ``max_nodes - 1`` nodes (GANGSTR).
 
     The goal is always kept; the dropped nodes are the first sub-goals after the start.
@@ -97,7 +97,7 @@ def cap_path(path: Path, max_nodes: int) -> Path:
     return [path[0], *path[len(path) - (max_nodes - 1) :]]
 
 
-class SemanticGraph:
+class SemanticGraph(Generic[KeyT]):
     """Directed graph of known configurations with EMA edge success rates, and the GANGSTR path planner.
 
     Args:
@@ -128,16 +128,16 @@ class SemanticGraph:
         self.ema_rate = float(ema_rate)
         self.sr_eps = float(sr_eps)
         self._graph = nx.DiGraph()
-        self._nodes: list[Hashable] = []
-        self._node_index: dict[Hashable, int] = {}
-        self._edge_index: dict[tuple[Hashable, Hashable], int] = {}
+        self._nodes: list[KeyT] = []
+        self._node_index: dict[KeyT, int] = {}
+        self._edge_index: dict[tuple[KeyT, KeyT], int] = {}
         self._edge_src = np.zeros(0, dtype=np.int64)  # node index of each edge's start, creation order
         self._edge_dst = np.zeros(0, dtype=np.int64)
         self._sr = np.zeros(0, dtype=np.float64)
         self._n_updates = np.zeros(0, dtype=np.int64)
         self._csr: csr_array | None = None
         self._safest_cache: dict[int, np.ndarray] = {}
-        self._shortest_cache: dict[tuple[Hashable, Hashable, int, int | None], list[Path]] = {}
+        self._shortest_cache: dict[tuple[KeyT, KeyT, int, int | None], list[list[KeyT]]] = {}
 
     # ------------------------------------------------------------------ queries
 
@@ -156,7 +156,7 @@ class SemanticGraph:
         return key in self._node_index
 
     @property
-    def nodes(self) -> list[Hashable]:
+    def nodes(self) -> list[KeyT]:
         """Node keys in insertion order (a copy)."""
         return list(self._nodes)
 
@@ -165,25 +165,25 @@ class SemanticGraph:
         """The underlying networkx graph (edge attribute ``weight`` = -log SR). Read it, do not modify it."""
         return self._graph
 
-    def has_node(self, key: Hashable) -> bool:
+    def has_node(self, key: KeyT) -> bool:
         return key in self._node_index
 
-    def has_edge(self, start: Hashable, end: Hashable) -> bool:
+    def has_edge(self, start: KeyT, end: KeyT) -> bool:
         return (start, end) in self._edge_index
 
-    def contains(self, keys: Sequence[Hashable] | np.ndarray) -> np.ndarray:
+    def contains(self, keys: Sequence[KeyT] | np.ndarray) -> np.ndarray:
         """Boolean membership of each key, shape ``(len(keys),)``."""
         index = self._node_index
         return np.array([k in index for k in as_key_list(keys)], dtype=bool)
 
-    def edge_sr(self, start: Hashable, end: Hashable) -> float:
+    def edge_sr(self, start: KeyT, end: KeyT) -> float:
         """Success rate of the edge start -> end. Raises ``KeyError`` if there is no such edge."""
         try:
             return float(self._sr[self._edge_index[(start, end)]])
         except KeyError:
             raise KeyError(f"no edge {start!r} -> {end!r} in the semantic graph") from None
 
-    def edges(self) -> tuple[list[tuple[Hashable, Hashable]], np.ndarray, np.ndarray]:
+    def edges(self) -> tuple[list[tuple[KeyT, KeyT]], np.ndarray, np.ndarray]:
         """All edges in creation order: (list of (start, end), SR array, number of updates array)."""
         pairs = [
             (self._nodes[s], self._nodes[d])
@@ -191,19 +191,19 @@ class SemanticGraph:
         ]
         return pairs, self._sr.copy(), self._n_updates.copy()
 
-    def successors(self, key: Hashable) -> list[Hashable]:
+    def successors(self, key: KeyT) -> list[KeyT]:
         """Nodes with an edge from ``key`` (creation order); empty if ``key`` is not a node."""
         if key not in self._node_index:
             return []
         return list(self._graph.successors(key))
 
-    def reachable_from(self, start: Hashable) -> set[Hashable]:
+    def reachable_from(self, start: KeyT) -> set[KeyT]:
         """Nodes reachable from ``start`` along edges, ``start`` included; empty if it is not a node."""
         if start not in self._node_index:
             return set()
         return {start, *nx.descendants(self._graph, start)}
 
-    def sample_nodes(self, n: int, rng: np.random.Generator) -> list[Hashable]:
+    def sample_nodes(self, n: int, rng: np.random.Generator) -> list[KeyT]:
         """Draw ``n`` nodes uniformly with replacement (Algorithm 1, ``G_s.sample_node``)."""
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
             raise ValueError(f"n must be a non-negative integer, got {n!r}")
@@ -217,7 +217,7 @@ class SemanticGraph:
 
     # ------------------------------------------------------------------ updates
 
-    def add_nodes(self, keys: Sequence[Hashable] | np.ndarray) -> int:
+    def add_nodes(self, keys: Sequence[KeyT] | np.ndarray) -> int:
         """Add the keys that are not nodes yet, in order; returns how many were new."""
         index = self._node_index
         added = 0
@@ -231,9 +231,7 @@ class SemanticGraph:
             self._invalidate(topology=False)
         return added
 
-    def add_edges(
-        self, starts: Sequence[Hashable] | np.ndarray, ends: Sequence[Hashable] | np.ndarray
-    ) -> int:
+    def add_edges(self, starts: Sequence[KeyT] | np.ndarray, ends: Sequence[KeyT] | np.ndarray) -> int:
         """Create the missing edges start -> end with SR = prior, without updating existing ones.
 
         Self-loops are skipped. Both ends must be nodes. Returns the number of edges created.
@@ -243,8 +241,8 @@ class SemanticGraph:
 
     def update_edges(
         self,
-        starts: Sequence[Hashable] | np.ndarray,
-        goals: Sequence[Hashable] | np.ndarray,
+        starts: Sequence[KeyT] | np.ndarray,
+        goals: Sequence[KeyT] | np.ndarray,
         successes: Sequence[bool] | np.ndarray,
     ) -> int:
         """Create missing edges start -> goal at the prior, then apply the EMA with each rollout's success.
@@ -269,9 +267,9 @@ class SemanticGraph:
 
     def update_from_rollouts(
         self,
-        starts: Sequence[Hashable] | np.ndarray,
-        goals: Sequence[Hashable] | np.ndarray,
-        ends: Sequence[Hashable] | np.ndarray,
+        starts: Sequence[KeyT] | np.ndarray,
+        goals: Sequence[KeyT] | np.ndarray,
+        ends: Sequence[KeyT] | np.ndarray,
         successes: Sequence[bool] | np.ndarray,
         stable: Sequence[bool] | np.ndarray | None = None,
         allow_goal_edge: Sequence[bool] | np.ndarray | None = None,
@@ -322,14 +320,14 @@ class SemanticGraph:
 
     # ------------------------------------------------------------------ planning
 
-    def safest_path(self, start: Hashable, goal: Hashable) -> Path | None:
+    def safest_path(self, start: KeyT, goal: KeyT) -> list[KeyT] | None:
         """The path of maximal SR product (Dijkstra on -log SR), or None if there is none."""
         if start not in self._node_index or goal not in self._node_index:
             return None
         predecessors = self._safest_predecessors(self._node_index[start])
         return self._trace(predecessors, self._node_index[start], self._node_index[goal])
 
-    def safest_paths_from(self, start: Hashable) -> dict[Hashable, Path]:
+    def safest_paths_from(self, start: KeyT) -> dict[KeyT, list[KeyT]]:
         """Safest paths from ``start`` to every node reachable from it (``start`` maps to ``[start]``)."""
         if start not in self._node_index:
             return {}
@@ -341,7 +339,7 @@ class SemanticGraph:
             paths[self._nodes[target]] = self._path_to(predecessors, source, target)
         return paths
 
-    def safest_predecessors(self, start: Hashable) -> dict[Hashable, Hashable]:
+    def safest_predecessors(self, start: KeyT) -> dict[KeyT, KeyT]:
         """The safest-path tree from ``start``: node -> predecessor, for each node reachable from ``start``.
 
         ``start`` itself is not a key. Nodes that are no node's predecessor are the leaves of the tree (the
@@ -358,8 +356,8 @@ class SemanticGraph:
         }
 
     def shortest_paths(
-        self, start: Hashable, goal: Hashable, k: int = SHORTEST_PATHS_K, cutoff: int | None = SHORTEST_CUTOFF
-    ) -> list[Path]:
+        self, start: KeyT, goal: KeyT, k: int = SHORTEST_PATHS_K, cutoff: int | None = SHORTEST_CUTOFF
+    ) -> list[list[KeyT]]:
         """Up to ``k`` simple paths with the fewest hops, shortest first (networkx ``shortest_simple_paths``).
 
         Args:
@@ -395,14 +393,14 @@ class SemanticGraph:
 
     def sample_path(
         self,
-        start: Hashable,
-        goal: Hashable,
+        start: KeyT,
+        goal: KeyT,
         rng: np.random.Generator,
         shortest_ratio: float = SHORTEST_RATIO,
         k: int = SHORTEST_PATHS_K,
         max_nodes: int = MAX_PATH_NODES,
         cutoff: int | None = SHORTEST_CUTOFF,
-    ) -> Path | None:
+    ) -> list[KeyT] | None:
         """Plan a training path (Algorithm 1, ``PE.sample_path``; GANGSTR ``sr_and_k_distance``).
 
         With probability ``shortest_ratio``: one of the (up to) ``k`` shortest paths, uniformly; otherwise the
@@ -421,8 +419,8 @@ class SemanticGraph:
 
     def plan_sub_goals(
         self,
-        start: Hashable,
-        goal: Hashable,
+        start: KeyT,
+        goal: KeyT,
         rng: np.random.Generator | None = None,
         *,
         safest_only: bool = False,
@@ -430,7 +428,7 @@ class SemanticGraph:
         k: int = SHORTEST_PATHS_K,
         max_nodes: int = MAX_PATH_NODES,
         cutoff: int | None = SHORTEST_CUTOFF,
-    ) -> list[Hashable]:
+    ) -> list[KeyT]:
         """The sub-goals to pursue, one rollout each, to get from ``start`` to ``goal``: never empty.
 
         Training (default): :meth:`sample_path`. Evaluation (``safest_only=True``, GANGSTR's
@@ -502,8 +500,8 @@ class SemanticGraph:
     # ------------------------------------------------------------------ internals
 
     def _pairs(
-        self, starts: Sequence[Hashable] | np.ndarray, ends: Sequence[Hashable] | np.ndarray, caller: str
-    ) -> tuple[list[Hashable], list[Hashable]]:
+        self, starts: Sequence[KeyT] | np.ndarray, ends: Sequence[KeyT] | np.ndarray, caller: str
+    ) -> tuple[list[KeyT], list[KeyT]]:
         start_list = as_key_list(starts, "starts")
         end_list = as_key_list(ends, "ends")
         if len(start_list) != len(end_list):
@@ -514,7 +512,7 @@ class SemanticGraph:
                 raise ValueError(f"{caller}: {key!r} is not a node of the semantic graph; add it first")
         return start_list, end_list
 
-    def _edge_ids(self, starts: list[Hashable], ends: list[Hashable]) -> tuple[np.ndarray, np.ndarray, int]:
+    def _edge_ids(self, starts: list[KeyT], ends: list[KeyT]) -> tuple[np.ndarray, np.ndarray, int]:
         """Edge ids of the non-self-loop pairs, creating missing edges at the prior.
 
         Returns (edge ids, mask of the pairs that are not self-loops, number of edges created).
@@ -522,7 +520,7 @@ class SemanticGraph:
         keep = np.array([s != e for s, e in zip(starts, ends, strict=True)], dtype=bool)
         eids = np.empty(int(keep.sum()), dtype=np.int64)
         edge_index, node_index = self._edge_index, self._node_index
-        new_edges: list[tuple[Hashable, Hashable]] = []
+        new_edges: list[tuple[KeyT, KeyT]] = []
         position, n_edges = 0, self.n_edges
         for start, end, keep_pair in zip(starts, ends, keep.tolist(), strict=True):
             if not keep_pair:
@@ -585,12 +583,12 @@ class SemanticGraph:
             self._safest_cache[source] = cached
         return cached
 
-    def _trace(self, predecessors: np.ndarray, source: int, target: int) -> Path | None:
+    def _trace(self, predecessors: np.ndarray, source: int, target: int) -> list[KeyT] | None:
         if target != source and predecessors[target] < 0:
             return None
         return self._path_to(predecessors, source, target)
 
-    def _path_to(self, predecessors: np.ndarray, source: int, target: int) -> Path:
+    def _path_to(self, predecessors: np.ndarray, source: int, target: int) -> list[KeyT]:
         """The path to ``target``, which is ``source`` or has a predecessor."""
         indices = [target]
         while indices[-1] != source:

@@ -185,7 +185,7 @@ class PlannerSettings:
 def plan_paths(
     starts: list[Hashable],
     goals: list[Hashable],
-    graph: SemanticGraph,
+    graph: SemanticGraph[Hashable],
     settings: PlannerSettings,
     rng: np.random.Generator | None,
 ) -> list[list[Hashable]]:
@@ -269,7 +269,7 @@ class EpisodeRunner:
         rollouts_per_world: int,
         act: ActFn,
         memory: GoalMemory,
-        graph: SemanticGraph,
+        graph: SemanticGraph[Hashable],
         rng: np.random.Generator,
         on_rollout: Callable[[RolloutBatch], None],
         profile: Profile,
@@ -330,7 +330,7 @@ class EpisodeRunner:
         starting: np.ndarray,
         obs: dict[str, np.ndarray] | None,
         memory: GoalMemory,
-        graph: SemanticGraph,
+        graph: SemanticGraph[Hashable],
         rng: np.random.Generator,
         pending: list[list[Hashable]],
         profile: Profile,

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from functools import partial
 from typing import Any, Literal
 
@@ -334,7 +334,7 @@ class FetchTrainer:
         self.loop = cycle_loop(s.loop, self.agent, config.seed, ensemble)
         if ensemble is not None:
             self.social.ensemble_q = partial(candidate_q_values, *self.loop.acting(self.agent, ensemble))
-        self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
+        self.graph: SemanticGraph[Hashable] = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
         self.starts = (
             StartSampler(s.starts, s.n_blocks, stream_rng(config.seed, FetchStream.STARTS))

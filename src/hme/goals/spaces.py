@@ -220,7 +220,7 @@ class GoalSpace:
     def __len__(self) -> int:
         return self.n_nodes
 
-    def node(self, index: int) -> Hashable:
+    def node(self, index: int | np.integer) -> Hashable:
         """The key of node ``index``."""
         if not 0 <= int(index) < self.n_nodes:
             raise IndexError(f"node index {index} out of range 0..{self.n_nodes - 1}")

@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from hme.agent.goal_memory import integer_key
+
 if TYPE_CHECKING:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
@@ -170,7 +172,7 @@ class ChainScheduler:
         self,
         num_chains: int,
         start_cell: int,
-        graph: SemanticGraph,
+        graph: SemanticGraph[int],
         memory: GoalMemory,
         partner: MazeSocialPartner,
         rng: np.random.Generator,
@@ -247,7 +249,9 @@ class ChainScheduler:
         return True
 
     def _start_individual(self, chain: ChainState, current: int) -> None:
-        goal = self.start_cell if len(self.memory) == 0 else int(self.memory.sample(1, self.rng).keys[0])
+        goal = (
+            self.start_cell if len(self.memory) == 0 else integer_key(self.memory.sample(1, self.rng).keys[0])
+        )
         path = None
         if goal != current and goal in self.graph and current in self.graph:
             p = self.planner

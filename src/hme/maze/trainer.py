@@ -166,7 +166,7 @@ class MazeTrainer:
             achieved_dtype=np.float32,
         )
         self.sampler = FutureRelabeler(DistanceReward(c.train_success_distance), c.her.strategy, c.her.k)
-        self.graph = SemanticGraph()
+        self.graph: SemanticGraph[int] = SemanticGraph()
         self.memory = GoalMemory(
             goal_dim=2, dtype=np.float32, initial_capacity=max(64, self.layout.num_cells)
         )

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.sparse import csr_array
 from scipy.sparse.csgraph import breadth_first_order
 
+from hme.agent.goal_memory import integer_key
 from hme.goals.spaces import GoalSpace
 from hme.partners.protocol import PartnerHooks
 
@@ -116,7 +117,7 @@ class MazeSocialPartner(PartnerHooks):
         self._known[new] = True
         return int(new.size)
 
-    def observe_graph(self, graph: SemanticGraph) -> int:
+    def observe_graph(self, graph: SemanticGraph[int]) -> int:
         """Take a snapshot of the agent's semantic graph (nodes, edges, terminal nodes); return new nodes."""
         new = self.observe(np.asarray(graph.nodes, dtype=np.int64))
         pairs, _, _ = graph.edges()
@@ -125,7 +126,7 @@ class MazeSocialPartner(PartnerHooks):
             edges = self._indices_pairs(pairs)
             self._agent[edges[:, 0], edges[:, 1]] = True
         self._terminal[:] = False
-        start_key = self.goal_space.node(self.start)
+        start_key = integer_key(self.goal_space.node(self.start))
         predecessors = graph.safest_predecessors(start_key)
         parents = self._indices(np.asarray(list(predecessors.values()), dtype=np.int64))
         self._terminal[self._known] = True
@@ -158,7 +159,7 @@ class MazeSocialPartner(PartnerHooks):
         return mask
 
     def _keys(self, mask: np.ndarray) -> list[int]:
-        return [int(self.goal_space.node(i)) for i in np.flatnonzero(mask)]
+        return [integer_key(self.goal_space.node(i)) for i in np.flatnonzero(mask)]
 
     def stepping_stones(self, current: Hashable | None = None) -> list[int]:
         """Stepping stones (cell ids, increasing), all of them or those reachable from ``current``."""
@@ -173,7 +174,7 @@ class MazeSocialPartner(PartnerHooks):
 
     def _pick(self, mask: np.ndarray) -> int:
         candidates = np.flatnonzero(mask)
-        return int(self.goal_space.node(int(candidates[self.rng.integers(candidates.size)])))
+        return integer_key(self.goal_space.node(int(candidates[self.rng.integers(candidates.size)])))
 
     def propose_frontier(self, current: Hashable | None = None) -> int | None:
         """A stepping stone reachable from ``current`` (default: the start cell), else a reachable terminal
@@ -224,7 +225,7 @@ class MazeSocialPartner(PartnerHooks):
             indices = np.flatnonzero(candidates)
             current = int(indices[self.rng.integers(indices.size)])
             allowed[current] = False
-            chain.append(int(self.goal_space.node(current)))
+            chain.append(integer_key(self.goal_space.node(current)))
         if chain:
             self._proposals["beyond"] += len(chain)
         else:

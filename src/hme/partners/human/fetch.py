@@ -67,6 +67,14 @@ def fetch_knowledge(memory: Any, n_blocks: int, episodes: int) -> dict[str, Any]
     }
 
 
+def _configurations(nodes: list[Hashable]) -> list[Configuration]:
+    """The partner's nodes as configurations (a Fetch partner's goal space holds configurations)."""
+    configurations = [node for node in nodes if isinstance(node, Configuration)]
+    if len(configurations) != len(nodes):
+        raise TypeError(f"a person proposes configurations, got {nodes!r}")
+    return configurations
+
+
 class HumanFetchPartner(WrappedPartnerState):
     """The Fetch partner with a person answering its queries; see the module docstring.
 
@@ -75,6 +83,9 @@ class HumanFetchPartner(WrappedPartnerState):
         service: the run's human-partner service.
         knowledge: returns the page's view of the agent now (:func:`fetch_knowledge`).
     """
+
+    simulated: SimulatedSocialPartner
+    service: HumanService
 
     def __init__(
         self,
@@ -85,7 +96,10 @@ class HumanFetchPartner(WrappedPartnerState):
         self.simulated = simulated
         self.service = service
         self.knowledge = knowledge
-        self.n_blocks = int(simulated.goal_space.n_blocks)
+        n_blocks = simulated.goal_space.n_blocks
+        if n_blocks is None:
+            raise TypeError(f"a person proposes configurations: {simulated.goal_space.name!r} has none")
+        self.n_blocks = int(n_blocks)
         service.broker.set_world(
             {"kind": "fetch", "n_blocks": self.n_blocks, "goal_space": simulated.goal_space.name}
         )
@@ -116,8 +130,9 @@ class HumanFetchPartner(WrappedPartnerState):
         return {key: value for key, value in view.items() if key != "known_codes"}
 
     def _ask(
-        self, kind: str, options: list[Hashable], at: Configuration | None, extra: dict[str, Any]
-    ) -> Any:
+        self, kind: str, nodes: list[Hashable], at: Configuration | None, extra: dict[str, Any]
+    ) -> Configuration | None:
+        options = _configurations(nodes)
         codes = [int(node.code) for node in options]
         allowed = dict(zip(codes, options, strict=True))
 
@@ -141,7 +156,7 @@ class HumanFetchPartner(WrappedPartnerState):
             "episode": knowledge["episode"],
             "at": None if at is None else int(at.code),
             "known": knowledge["known_codes"],
-            "frontier": [int(node.code) for node in self.simulated.frontier_choices()],
+            "frontier": [int(node.code) for node in _configurations(self.simulated.frontier_choices())],
             "choices": codes,
         }
         code = self.service.broker.ask(kind, payload, validate, record, agent)

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hme.agent.goal_memory import integer_key
 from hme.partners.human.broker import AnswerError, WrappedPartnerState
 
 if TYPE_CHECKING:
@@ -77,6 +78,9 @@ class HumanMazePartner(WrappedPartnerState):
         knowledge: returns the page's view of the agent now (:func:`maze_knowledge`).
     """
 
+    simulated: MazeSocialPartner
+    service: HumanService
+
     def __init__(
         self,
         simulated: MazeSocialPartner,
@@ -125,7 +129,7 @@ class HumanMazePartner(WrappedPartnerState):
         kind, options = self.simulated.frontier_choices(current)
         if not options:
             return self.simulated.propose_frontier(current)
-        at = int(self.layout.start_cell if current is None else current)
+        at = integer_key(self.layout.start_cell if current is None else current)
         allowed = set(options)
 
         def validate(raw: Any) -> int:
@@ -150,11 +154,11 @@ class HumanMazePartner(WrappedPartnerState):
         """The person's beyond chain from ``frontier`` (as the partner could walk it), else the partner's."""
         length = self.simulated.chain_length if length is None else length
         allowed = self.simulated.beyond_allowed(frontier)
-        neighbours = set(self.layout.cell_graph.neighbors(int(frontier)))
+        neighbours = set(self.layout.cell_graph.neighbors(integer_key(frontier)))
         first = [cell for cell in allowed if cell in neighbours]
         if not first:
             return self.simulated.propose_beyond_chain(frontier, length)
-        origin = int(frontier)
+        origin = integer_key(frontier)
 
         def validate(raw: Any) -> list[int]:
             if not isinstance(raw, list):
