@@ -10,13 +10,12 @@ by side), so a new schedule is a new loop, not a change to the trainer.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 import numpy as np
 
 if TYPE_CHECKING:
-    from torch import nn
-
+    from hme.agent.value_disagreement import QEnsemble
     from hme.fetch.episodes import CycleCounts, Profile, RolloutBatch
     from hme.rl.sac import SACAgent
 
@@ -69,6 +68,10 @@ class CycleSteps(Protocol):
         ...
 
 
+#: The ``acl-vds`` Q-ensemble of a run, or None (what :meth:`CycleLoop.acting` is given and gives back).
+EnsembleT = TypeVar("EnsembleT", bound="QEnsemble | None")
+
+
 class CycleLoop(Protocol):
     """A schedule of the cycle's steps."""
 
@@ -79,7 +82,7 @@ class CycleLoop(Protocol):
         """Run one cycle acting with ``act``; returns the episodes started."""
         ...
 
-    def acting(self, agent: SACAgent, ensemble: nn.Module | None) -> tuple[Any, nn.Module | None]:
+    def acting(self, agent: SACAgent, ensemble: EnsembleT) -> tuple[Any, EnsembleT]:
         """What collection acts and scores candidate goals (``acl-vds``) with: the agent and its
         Q-ensemble, or copies that the learner does not write while collection runs."""
         ...
@@ -109,7 +112,7 @@ class SequentialLoop:
         steps.update_queries()
         return counts.episodes
 
-    def acting(self, agent: SACAgent, ensemble: nn.Module | None) -> tuple[SACAgent, nn.Module | None]:
+    def acting(self, agent: SACAgent, ensemble: EnsembleT) -> tuple[SACAgent, EnsembleT]:
         return agent, ensemble
 
     def state_dict(self) -> dict[str, Any]:

@@ -28,7 +28,7 @@ import copy
 import time
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -39,7 +39,8 @@ from hme.seeding import FetchStream, stream_state
 if TYPE_CHECKING:
     from torch import nn
 
-    from hme.fetch.cycles import ActFn, CycleSteps
+    from hme.agent.value_disagreement import QEnsemble
+    from hme.fetch.cycles import ActFn, CycleSteps, EnsembleT
     from hme.rl.sac import SACAgent
 
 
@@ -114,13 +115,14 @@ class OverlappedLoop:
 
     concurrent = True
 
-    def __init__(self, agent: SACAgent, seed: int, ensemble: nn.Module | None = None) -> None:
+    def __init__(self, agent: SACAgent, seed: int, ensemble: QEnsemble | None = None) -> None:
         self.snapshot = PolicySnapshot(agent, seed, () if ensemble is None else (ensemble,))
         self._pool: ThreadPoolExecutor | None = None
 
-    def acting(self, agent: SACAgent, ensemble: nn.Module | None) -> tuple[PolicySnapshot, nn.Module | None]:
+    def acting(self, agent: SACAgent, ensemble: EnsembleT) -> tuple[PolicySnapshot, EnsembleT]:
         """Collection acts, and ``acl-vds`` scores its candidates, with the snapshot and its copies."""
-        return self.snapshot, None if ensemble is None else self.snapshot.modules[0]
+        # the snapshot's first module is its copy of the ensemble it was built with
+        return self.snapshot, cast("EnsembleT", None if ensemble is None else self.snapshot.modules[0])
 
     def _executor(self) -> ThreadPoolExecutor:
         """The collector thread. It sets the main thread's torch thread count for itself: OpenMP and MKL

@@ -34,7 +34,7 @@ import math
 import time
 from collections.abc import Hashable, Mapping
 from functools import partial
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -53,6 +53,11 @@ from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConf
 from hme.rl.her import goal_statistics
 from hme.seeding import FetchStream, stream_rng
 from hme.train.trainer import CycleCallback, TrainerContext, evaluation_rng, register_trainer
+
+if TYPE_CHECKING:
+    from hme.agent.competence import CompetenceEstimator
+    from hme.agent.value_disagreement import QEnsemble
+    from hme.rl.sac import SACAgent
 
 
 class FetchTrainerConfig(BaseModel):
@@ -214,7 +219,9 @@ def cycle_loop(loop: str, agent: Any, seed: int, ensemble: Any) -> CycleLoop:
     return SequentialLoop()
 
 
-def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
+def build_agent(
+    config: RunConfig, device: str
+) -> tuple[SACAgent, CompetenceEstimator | None, QEnsemble | None]:
     """The SAC agent of a ``fetch`` run, its competence estimator (or None) and its ``acl-vds`` Q-ensemble
     (or None), all seeded from the run seed."""
     from hme.agent.competence import CompetenceEstimator, competence_auxiliary

@@ -124,6 +124,7 @@ class GoalSpace:
         else:
             if n_blocks is not None:
                 raise ValueError("n_blocks is only meaningful for configuration codes")
+            assert keys is not None  # exactly one of codes and keys (checked above)
             self._keys = tuple(keys)
             n_nodes = len(self._keys)
             if len(set(self._keys)) != n_nodes:
@@ -210,8 +211,22 @@ class GoalSpace:
         return "configuration" if self.n_blocks is not None else "integer"
 
     @property
+    def _node_codes(self) -> np.ndarray:
+        """The codes of a configuration or integer space (a generic space has keys instead)."""
+        if self.codes is None:
+            raise TypeError(f"goal space {self.name!r} holds generic keys, not integer codes")
+        return self.codes
+
+    @property
+    def _generic_keys(self) -> tuple[Hashable, ...]:
+        """The keys of a generic space (a configuration or integer space has codes instead)."""
+        if self._keys is None:
+            raise TypeError(f"goal space {self.name!r} holds integer codes, not generic keys")
+        return self._keys
+
+    @property
     def n_nodes(self) -> int:
-        return len(self._keys) if self._keys is not None else int(self.codes.size)
+        return len(self._keys) if self._keys is not None else int(self._node_codes.size)
 
     @property
     def n_edges(self) -> int:
@@ -226,7 +241,7 @@ class GoalSpace:
             raise IndexError(f"node index {index} out of range 0..{self.n_nodes - 1}")
         if self._keys is not None:
             return self._keys[int(index)]
-        code = int(self.codes[int(index)])
+        code = int(self._node_codes[int(index)])
         return Configuration(self.n_blocks, code) if self.n_blocks is not None else code
 
     @property
@@ -236,14 +251,16 @@ class GoalSpace:
 
     def vectors(self, indices: np.ndarray | None = None) -> np.ndarray:
         """±1 int8 arrays (k, D) of configuration nodes (all nodes by default)."""
-        if self.kind != "configuration":
+        n_blocks = self.n_blocks
+        if self.kind != "configuration" or n_blocks is None:
             raise TypeError(f"goal space {self.name!r} holds {self.kind} nodes, not configurations")
-        codes = self.codes if indices is None else self.codes[np.asarray(indices, dtype=np.int64)]
-        return unpack_configurations(codes, self.n_blocks)
+        all_codes = self._node_codes
+        codes = all_codes if indices is None else all_codes[np.asarray(indices, dtype=np.int64)]
+        return unpack_configurations(codes, n_blocks)
 
     @cached_property
     def _key_index(self) -> dict[Hashable, int]:
-        return {key: i for i, key in enumerate(self._keys)}
+        return {key: i for i, key in enumerate(self._generic_keys)}
 
     def _codes_of(self, items: object) -> np.ndarray:
         """Integer codes of a batch of configuration / integer items (unknown to this space or not)."""
@@ -265,7 +282,7 @@ class GoalSpace:
             raise TypeError(f"goal space {self.name!r} has integer nodes, got {array.dtype} items")
         return array.astype(np.int64).ravel()
 
-    def indices(self, items: object) -> np.ndarray:
+    def indices(self, items: Any) -> np.ndarray:
         """Node indices (int64, -1 where not a node) of a batch of items, vectorised where possible.
 
         Configuration spaces take a (k, D) ±1 array (or (D,), or Configuration objects); integer spaces
@@ -274,10 +291,11 @@ class GoalSpace:
         if self._keys is not None:
             return np.array([self._key_index.get(key, -1) for key in items], dtype=np.int64)
         codes = self._codes_of(items)
-        if self.codes.size == 0:
+        node_codes = self._node_codes
+        if node_codes.size == 0:
             return np.full(codes.shape, -1, dtype=np.int64)
-        position = np.clip(np.searchsorted(self.codes, codes), 0, self.codes.size - 1)
-        return np.where(self.codes[position] == codes, position, -1)
+        position = np.clip(np.searchsorted(node_codes, codes), 0, node_codes.size - 1)
+        return np.where(node_codes[position] == codes, position, -1)
 
     def index(self, item: Hashable | np.ndarray) -> int:
         """Node index of one key or ±1 vector; ``KeyError`` if it is not a node."""
@@ -341,7 +359,7 @@ class GoalSpace:
         if self._keys is not None:
             digest.update(json.dumps([_json_key(k) for k in self._keys]).encode())
         else:
-            digest.update(self.codes.astype("<i8").tobytes())
+            digest.update(self._node_codes.astype("<i8").tobytes())
         digest.update(self.edges.astype("<i8").tobytes())
         return digest.hexdigest()
 
@@ -356,11 +374,14 @@ class GoalSpace:
         return graph
 
     def _node_labels(self) -> list[Any]:
+        labels: list[Any]
         if self.kind == "configuration":
-            return self.vectors().tolist()
-        if self.kind == "integer":
-            return self.codes.tolist()
-        return [_json_key(k) for k in self._keys]
+            labels = self.vectors().tolist()
+        elif self.kind == "integer":
+            labels = self._node_codes.tolist()
+        else:
+            labels = [_json_key(k) for k in self._generic_keys]
+        return labels
 
     def to_json_dict(self) -> dict[str, Any]:
         """Plain data: nodes in index order (±1 lists for configurations), edges as index pairs."""
@@ -386,9 +407,11 @@ class GoalSpace:
         for i, label in enumerate(labels):
             attributes = {"label": json.dumps(label) if isinstance(label, list) else str(label)}
             if self.kind == "configuration":
+                node = self.node(i)
+                assert isinstance(node, Configuration)  # a configuration space's nodes
                 attributes = {
                     "configuration": ",".join(str(v) for v in label),
-                    "description": self.node(i).describe(),
+                    "description": node.describe(),
                 }
             graph.add_node(str(i), **attributes)
         graph.add_edges_from((str(u), str(v)) for u, v in self.edges.tolist())
@@ -412,7 +435,7 @@ class GoalSpace:
         if self._keys is not None:
             arrays["keys_json"] = np.array(json.dumps([_json_key(k) for k in self._keys]))
         else:
-            arrays["codes"] = self.codes
+            arrays["codes"] = self._node_codes
         _write_npz(Path(path), arrays)
 
     @classmethod

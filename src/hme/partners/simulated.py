@@ -79,8 +79,9 @@ class SimulatedSocialPartner(PartnerHooks):
         self._reached = np.zeros(n_nodes, dtype=bool)
         self._unreached_successors = self._out_degree.copy()
         # class id per node; the last counter slot holds goals outside every class
-        if self.count_classes:
-            ids = classify_codes(goal_space.codes, goal_space.n_blocks).astype(np.int64)
+        codes, n_blocks = goal_space.codes, goal_space.n_blocks
+        if self.count_classes and codes is not None and n_blocks is not None:  # a configuration space
+            ids = classify_codes(codes, n_blocks).astype(np.int64)
             self._node_class = np.where(ids < 0, len(CLASS_NAMES), ids)
         else:
             self._node_class = np.zeros(n_nodes, dtype=np.int64)
