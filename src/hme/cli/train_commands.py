@@ -106,8 +106,7 @@ def train(
     from rich.console import Console
 
     from hme.config.presets import resolve
-    from hme.train.run_dir import resume_config
-    from hme.train.runner import run
+    from hme.train.runner import resume_config, run
 
     console = Console(stderr=True)
 
