@@ -47,7 +47,10 @@ class LoadedRun:
         agent = getattr(self.trainer, "agent", None)
         if agent is None:
             raise TypeError(f"the trainer of kind {self.config.kind!r} has no policy to act with")
-        return agent.act(np.atleast_2d(obs), np.atleast_2d(achieved), np.atleast_2d(goal), deterministic)
+        result: np.ndarray = agent.act(
+            np.atleast_2d(obs), np.atleast_2d(achieved), np.atleast_2d(goal), deterministic
+        )
+        return result
 
     def evaluate(self, options: Mapping[str, Any] | None = None) -> dict[str, float]:
         """The trainer's evaluation (``None``: as in training; ``{"goals": "oracle"}``: oracle coverage).
@@ -108,7 +111,9 @@ class LoadedRun:
             return env
 
         def grab() -> None:
-            frames.append(envs[0].render()[0])
+            rendered = envs[0].render()
+            assert rendered is not None, "an rgb_array env renders frames"
+            frames.append(rendered[0])
 
         settings = trainer.evaluator.settings  # type: ignore[attr-defined]
         evaluator = Evaluator(

@@ -168,9 +168,10 @@ def structure_built(configurations: np.ndarray, moves: Sequence[Move], n_blocks:
     lay = layout(n_blocks)
     above, on_table = expected_relations(moves, n_blocks)
     configurations = np.asarray(configurations)
-    return (configurations[..., lay.above_slice] == above).all(axis=-1) & (
+    built: np.ndarray = (configurations[..., lay.above_slice] == above).all(axis=-1) & (
         configurations[..., lay.on_table_slice] == on_table
     ).all(axis=-1)
+    return built
 
 
 class ScriptedExpert:
@@ -191,7 +192,7 @@ class ScriptedExpert:
         moves: Sequence[Move] | np.ndarray,
         num_envs: int = 1,
         gain: float = 1.0,
-        center_xy: Sequence[float] = (1.3419, 0.7491),
+        center_xy: Sequence[float] | np.ndarray = (1.3419, 0.7491),
     ) -> None:
         self.n_blocks = check_n_blocks(n_blocks)
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -220,7 +221,8 @@ class ScriptedExpert:
     @property
     def done(self) -> np.ndarray:
         """``(K,)``: the world finished its plan (the expert now holds still)."""
-        return self.phase == Phase.DONE
+        result: np.ndarray = self.phase == Phase.DONE
+        return result
 
     def act(self, observation: np.ndarray) -> np.ndarray:
         """Actions ``(K, 4)`` (or ``(4,)`` for a 1-D observation) for the current observations."""
@@ -276,7 +278,8 @@ class ScriptedExpert:
 
     def _current_moves(self) -> np.ndarray:
         """``(K, 4)``: each world's current move (its last one once done)."""
-        return self.plans[np.arange(self.num_envs), np.minimum(self.move, self.n_moves - 1)]
+        result: np.ndarray = self.plans[np.arange(self.num_envs), np.minimum(self.move, self.n_moves - 1)]
+        return result
 
     def _geometry(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Held block position, its target, the travel height and the approach height of the current moves."""
@@ -319,7 +322,8 @@ class ScriptedExpert:
         ) / PALM_REACH  # (K, C, N, 2)
         dist = np.linalg.norm(offsets, axis=-1)
         dist = np.where((np.arange(self.n_blocks)[None] == block[:, None])[:, None, :], np.inf, dist)
-        return self._clear_candidates[np.argmax(dist.min(axis=2), axis=1)]
+        result: np.ndarray = self._clear_candidates[np.argmax(dist.min(axis=2), axis=1)]
+        return result
 
     def _free_side(self, blocks: np.ndarray, block: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """+1 or -1: the x side of ``ref`` farthest from the other blocks (and on the table)."""
@@ -336,7 +340,8 @@ class ScriptedExpert:
         dist = np.where(ignore[:, None, :], np.inf, dist).min(axis=2)
         on_table = (spots[..., 0] > _TABLE_X[0]) & (spots[..., 0] < _TABLE_X[1])
         score = np.where(on_table, dist, -1.0)
-        return sides[np.argmax(score, axis=1)]
+        result: np.ndarray = sides[np.argmax(score, axis=1)]
+        return result
 
     def _advance(
         self, grip: np.ndarray, held: np.ndarray, target: np.ndarray, safe_z: np.ndarray, hover_z: np.ndarray

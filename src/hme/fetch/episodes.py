@@ -168,7 +168,7 @@ def explore_act(act: ActFn, exploring: np.ndarray, rng: np.random.Generator) -> 
 def fallen(observation: np.ndarray, n_blocks: int) -> np.ndarray:
     """(K,) whether any block's centre is below :data:`FALLEN_Z` (observation layout: z at 12 + 15 i)."""
     z = observation[:, 12 : 12 + 15 * n_blocks : 15]
-    return (z < FALLEN_Z).any(axis=1)
+    return np.asarray((z < FALLEN_Z).any(axis=1))
 
 
 @dataclass(frozen=True)
@@ -185,7 +185,7 @@ class PlannerSettings:
 def plan_paths(
     starts: list[Hashable],
     goals: list[Hashable],
-    graph: SemanticGraph,
+    graph: SemanticGraph[Hashable],
     settings: PlannerSettings,
     rng: np.random.Generator | None,
 ) -> list[list[Hashable]]:
@@ -269,7 +269,7 @@ class EpisodeRunner:
         rollouts_per_world: int,
         act: ActFn,
         memory: GoalMemory,
-        graph: SemanticGraph,
+        graph: SemanticGraph[Hashable],
         rng: np.random.Generator,
         on_rollout: Callable[[RolloutBatch], None],
         profile: Profile,
@@ -330,7 +330,7 @@ class EpisodeRunner:
         starting: np.ndarray,
         obs: dict[str, np.ndarray] | None,
         memory: GoalMemory,
-        graph: SemanticGraph,
+        graph: SemanticGraph[Hashable],
         rng: np.random.Generator,
         pending: list[list[Hashable]],
         profile: Profile,

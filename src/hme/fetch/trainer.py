@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from functools import partial
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -59,6 +59,11 @@ from hme.train.trainer import (
     evaluation_rng,
     register_trainer,
 )
+
+if TYPE_CHECKING:
+    from hme.agent.competence import CompetenceEstimator
+    from hme.agent.value_disagreement import QEnsemble
+    from hme.rl.sac import SACAgent
 
 
 class FetchTrainerConfig(BaseModel):
@@ -220,7 +225,9 @@ def cycle_loop(loop: str, agent: Any, seed: int, ensemble: Any) -> CycleLoop:
     return SequentialLoop()
 
 
-def build_agent(config: RunConfig, device: str) -> tuple[Any, Any, Any]:
+def build_agent(
+    config: RunConfig, device: str
+) -> tuple[SACAgent, CompetenceEstimator | None, QEnsemble | None]:
     """The SAC agent of a ``fetch`` run, its competence estimator (or None) and its ``acl-vds`` Q-ensemble
     (or None), all seeded from the run seed."""
     from hme.agent.competence import CompetenceEstimator, competence_auxiliary
@@ -340,7 +347,7 @@ class FetchTrainer:
         self.loop = cycle_loop(s.loop, self.agent, config.seed, ensemble)
         if ensemble is not None:
             self.social.ensemble_q = partial(candidate_q_values, *self.loop.acting(self.agent, ensemble))
-        self.graph = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
+        self.graph: SemanticGraph[Hashable] = SemanticGraph(prior=s.edge_prior, ema_rate=s.edge_ema_rate)
         self.env = self._make_env(s.worlds)
         self.starts = (
             StartSampler(s.starts, s.n_blocks, stream_rng(config.seed, FetchStream.STARTS))
@@ -395,11 +402,13 @@ class FetchTrainer:
     # ------------------------------------------------------------------------------------ acting
     def act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Stochastic policy actions for a batch (training)."""
-        return self.agent.act(obs, achieved, goal, deterministic=False)
+        result: np.ndarray = self.agent.act(obs, achieved, goal, deterministic=False)
+        return result
 
     def act_deterministic(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """tanh(mean) actions for a batch (evaluation)."""
-        return self.agent.act(obs, achieved, goal, deterministic=True)
+        result: np.ndarray = self.agent.act(obs, achieved, goal, deterministic=True)
+        return result
 
     def _random_act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)

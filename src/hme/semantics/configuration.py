@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
+import numpy.typing as npt
 
 from hme.semantics.layout import check_n_blocks, layout, n_blocks_from_dim
 
@@ -74,7 +75,8 @@ def pack_configurations(configurations: np.ndarray, *, check: bool = True) -> np
     """
     array = as_configuration_array(configurations) if check else np.asarray(configurations)
     bits = (array > 0).astype(np.int64)
-    return bits @ _bit_weights(array.shape[-1])
+    result: np.ndarray = bits @ _bit_weights(array.shape[-1])
+    return result
 
 
 def unpack_configurations(codes: np.ndarray | Sequence[int] | int, n_blocks: int) -> np.ndarray:
@@ -139,7 +141,7 @@ def _all_relabelling_indices(n_blocks: int) -> np.ndarray:
     return gather
 
 
-def relabel_configurations(configurations: np.ndarray, permutations: object) -> np.ndarray:
+def relabel_configurations(configurations: np.ndarray, permutations: npt.ArrayLike) -> np.ndarray:
     """Relabel a batch (..., D) by each of P permutations: result (..., P, D), int8.
 
     A single permutation (shape (N,)) gives a result of the input's shape.
@@ -217,7 +219,8 @@ def constraint_violations(configurations: np.ndarray, *, resting: bool = True) -
 def valid_configurations(configurations: np.ndarray, *, resting: bool = True) -> np.ndarray:
     """Bool array (...,): which configurations satisfy every semantic constraint."""
     violations = constraint_violations(configurations, resting=resting)
-    return ~np.logical_or.reduce(list(violations.values()))
+    result: np.ndarray = ~np.logical_or.reduce(list(violations.values()))
+    return result
 
 
 def resting_on_table(configurations: np.ndarray) -> np.ndarray:
