@@ -1,4 +1,5 @@
-"""The recorded results still come out: the first epoch of two recorded runs, rerun, gives the committed rows.
+"""The recorded results still come out: the first epoch of three recorded runs, rerun, gives the committed
+rows.
 
 Rows are bit-identical for the same seed only on the same machine type with the same library versions
 (docs/running.md, "Determinism"): on another CPU type they differ from the first updates on. So the test
@@ -6,7 +7,7 @@ first compares this machine's fingerprint (``hme fingerprint``, :mod:`hme.finger
 committed beside the results, and skips, naming both, when they differ (the one skip besides the CUDA
 tests'). Where it runs, it fails when a change to the code changes what the recorded runs give.
 
-Both runs are ``hme train`` commands in fresh processes, as a user would type them (no state left by
+The runs are ``hme train`` commands in fresh processes, as a user would type them (no state left by
 other tests: global RNGs, thread settings), side by side. The fingerprint is computed here: it sets its
 own thread count and seeds, and equals ``hme fingerprint``'s.
 """
@@ -26,12 +27,22 @@ from hme.fingerprint import describe
 RESULTS = Path(__file__).resolve().parent.parent / "benchmarks" / "results"
 FINGERPRINT = RESULTS / "machine_fingerprint.json"
 
+FETCH_TINY = [
+    *("--preset", "individual", "--scale", "tiny", "--seed", "0"),
+    *("--set", "trainer.physics_threads=1"),
+]
 RUNS = {
     # about 80 s on the idle machine: the untrained evaluation (epoch 0), then 5 cycles of collection
     # and 720 SAC updates (epoch 1)
     "fetch-individual-tiny": (
-        ["--preset", "individual", "--scale", "tiny", "--seed", "0", "--set", "trainer.physics_threads=1"],
+        FETCH_TINY,
         RESULTS / "fetch_social" / "individual" / "seed0" / "metrics.csv",
+    ),
+    # about 80 s: the lifting study's gate (half the training episodes start with a block held, HER
+    # future), recorded from its own worktree at an earlier commit
+    "fetch-lifting-held-tiny": (
+        [*FETCH_TINY, "--set", "trainer.starts.held=0.5", "--set", "trainer.her.strategy=future"],
+        RESULTS / "fetch_lifting" / "gate1_held_future_s0" / "metrics.csv",
     ),
     # about 15 s: one paper-size epoch (4 000 mini-episodes) of the demo's run with the partner
     "maze-four-rooms-p10": (
@@ -82,7 +93,7 @@ def test_reruns_give_the_recorded_rows(tmp_path: Path) -> None:
             "only on the same machine type and library versions; elsewhere statistics over seeds carry "
             "over, not rows (docs/running.md)"
         )
-    # both runs at once, one process each: running beside another process changes nothing in the rows
+    # all runs at once, one process each: running beside another process changes nothing in the rows
     processes = {}
     for name, (options, _) in RUNS.items():
         command = [*COMMAND, "train", *options, "--epochs", str(EPOCHS), "--out", str(tmp_path / name)]

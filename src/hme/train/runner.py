@@ -43,7 +43,6 @@ from hme.train.run_dir import (
     save_checkpoint,
     write_json,
 )
-from hme.train.run_dir import resume_config as resume_config  # public here too (the CLI and tests use it)
 from hme.train.trainer import (
     EVAL_CONTEXT_OPTIONS,
     REQUIRED_TRAIN_KEYS,
