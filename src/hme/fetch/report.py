@@ -601,11 +601,23 @@ def _class_curves(
 def fetch_sections(context: ReportContext) -> list[ReportSection]:
     """Table 2 and Figures 2a, 2b, 3, 4, 5, written into the report directory."""
     groups, reference, x, out = context.groups, context.reference, context.x, context.out_dir
-    colors = colors_for(groups, context.colors)
     if not groups:
         return []
-    sections = []
+    colors = colors_for(groups, context.colors)
+    return [
+        _table2_section(groups, reference, out),
+        _figure2_section(groups, x, out, colors),
+        _discoveries_section(groups, x, out, colors),
+        discovery_section(groups, reference, out, colors),
+        competence_section(groups, reference, out, colors),
+        _figure4_section(groups, x, out),
+    ]
 
+
+def _table2_section(
+    groups: Mapping[str, Sequence[RunRecord]], reference: str | None, out: Path
+) -> ReportSection:
+    """Table 2 (final global SR and social share per condition, Welch tests), also as ``table2.json``."""
     filled, missing_social = with_social_default(groups)
     table = table2(filled, reference)
     write_json(out / "table2.json", table2_json(table, reference))
@@ -620,12 +632,15 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         )
     if not has_column(groups, "global_sr"):
         notes.append("No run has a `global_sr` column yet.")
-    sections.append(
-        ReportSection(
-            "Fetch: Table 2", table2_markdown(table, filled, reference) + "\n" + "\n\n".join(notes) + "\n"
-        )
+    return ReportSection(
+        "Fetch: Table 2", table2_markdown(table, filled, reference) + "\n" + "\n\n".join(notes) + "\n"
     )
 
+
+def _figure2_section(
+    groups: Mapping[str, Sequence[RunRecord]], x: str, out: Path, colors: Mapping[str, str]
+) -> ReportSection:
+    """Figure 2a (global SR) and 2b (stepping stones) over training."""
     figures_2 = []
     skipped = []
     for column, name, title in (
@@ -637,8 +652,13 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         else:
             skipped.append(f"`{column}` ({title.split(':')[0]})")
     text = f"Not drawn, no run has the column: {', '.join(skipped)}.\n" if skipped else ""
-    sections.append(ReportSection("Fetch: Figure 2 (global SR, stepping stones)", text, figures_2))
+    return ReportSection("Fetch: Figure 2 (global SR, stepping stones)", text, figures_2)
 
+
+def _discoveries_section(
+    groups: Mapping[str, Sequence[RunRecord]], x: str, out: Path, colors: Mapping[str, str]
+) -> ReportSection:
+    """Figure 3 (configurations discovered per hard class over training) and Figure 5 (final counts)."""
     discovered = _class_curves(groups, "discovered", HARD_CLASSES, x)
     present = [panel for panel, _ in discovered]
     absent = [name for name in HARD_CLASSES if name not in present]
@@ -674,10 +694,11 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         text += (
             f"No data for {', '.join(absent)} (the class needs more blocks, or the column is not logged).\n"
         )
-    sections.append(ReportSection("Fetch: Figures 3 and 5 (discoveries)", text, figures_35))
-    sections.append(discovery_section(groups, reference, out, colors))
-    sections.append(competence_section(groups, reference, out, colors))
+    return ReportSection("Fetch: Figures 3 and 5 (discoveries)", text, figures_35)
 
+
+def _figure4_section(groups: Mapping[str, Sequence[RunRecord]], x: str, out: Path) -> ReportSection:
+    """Figure 4: success rate per evaluation class, one panel per condition."""
     per_preset = []
     for group, records in groups.items():
         curves = [(name, curve(records, f"sr/{name}", x)) for name in CLASS_NAMES]
@@ -695,12 +716,8 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
             colors=class_colors(),
             count_in_label=False,
         )
-        sections.append(ReportSection("Fetch: Figure 4 (SR per class)", "", [figure4]))
-    else:
-        sections.append(
-            ReportSection("Fetch: Figure 4 (SR per class)", "Not drawn: no run has `sr/<class>` columns.\n")
-        )
-    return sections
+        return ReportSection("Fetch: Figure 4 (SR per class)", "", [figure4])
+    return ReportSection("Fetch: Figure 4 (SR per class)", "Not drawn: no run has `sr/<class>` columns.\n")
 
 
 register_report_section("fetch", fetch_sections)
