@@ -294,11 +294,26 @@ __all__ = ["AnswerError", "Query", "QueryBroker"]
 
 
 class WrappedPartnerState:
-    """Checkpoint state shared by the human partners: the wrapped simulated partner's state plus the
-    broker's counters under ``human`` (``simulated`` and ``service`` are set by the subclass)."""
+    """What the human partners share: everything they do not answer themselves goes to the wrapped
+    simulated partner; their checkpoint state is its state plus the broker's counters under ``human``;
+    ``close`` stops the page (``simulated`` and ``service`` are set by the subclass)."""
 
     simulated: Any
     service: Any
+
+    def __getattr__(self, name: str) -> Any:
+        simulated = self.__dict__.get("simulated")
+        if simulated is None:
+            raise AttributeError(name)
+        return getattr(simulated, name)
+
+    def close(self) -> None:
+        self.service.close()
+
+    def human_metrics(self) -> dict[str, int]:
+        """``human_answers`` and ``fallback_answers`` (cumulative)."""
+        counts: dict[str, int] = self.service.broker.counters()
+        return counts
 
     def state_dict(self) -> dict[str, Any]:
         """The simulated partner's state, plus the human counters under ``human``."""

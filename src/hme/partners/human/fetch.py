@@ -104,24 +104,11 @@ class HumanFetchPartner(WrappedPartnerState):
             {"kind": "fetch", "n_blocks": self.n_blocks, "goal_space": simulated.goal_space.name}
         )
 
-    def __getattr__(self, name: str) -> Any:
-        simulated = self.__dict__.get("simulated")
-        if simulated is None:
-            raise AttributeError(name)
-        return getattr(simulated, name)
-
     # ------------------------------------------------------------------ the trainer's hooks
 
     def begin_cycle(self, show: bool = True) -> None:
         """A new cycle: a fresh wait budget; with ``show``, the page shows what the agent knows now."""
         self.service.begin_cycle(self._view() if show else None)
-
-    def close(self) -> None:
-        self.service.close()
-
-    def human_metrics(self) -> dict[str, int]:
-        """``human_answers`` and ``fallback_answers`` (cumulative)."""
-        return self.service.broker.counters()
 
     # ------------------------------------------------------------------ the questions
 

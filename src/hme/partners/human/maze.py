@@ -95,24 +95,11 @@ class HumanMazePartner(WrappedPartnerState):
         self._cells = set(layout.cell_ids.tolist())
         service.broker.set_world(maze_world(layout, simulated.chain_length))
 
-    def __getattr__(self, name: str) -> Any:
-        simulated = self.__dict__.get("simulated")
-        if simulated is None:
-            raise AttributeError(name)
-        return getattr(simulated, name)
-
     # ------------------------------------------------------------------ the trainer's hooks
 
     def begin_cycle(self, show: bool = True) -> None:
         """A new cycle: a fresh wait budget; with ``show``, the page shows what the agent knows now."""
         self.service.begin_cycle(self.knowledge() if show else None)
-
-    def close(self) -> None:
-        self.service.close()
-
-    def human_metrics(self) -> dict[str, int]:
-        """``human_answers`` and ``fallback_answers`` (cumulative)."""
-        return self.service.broker.counters()
 
     # ------------------------------------------------------------------ the questions
 
