@@ -19,6 +19,7 @@ from typing import Any, TypeVar, cast
 
 from hme.config.partner import HUMAN, SIMULATED, PartnerConfig, bind_problem
 from hme.config.registry import AsksPartner
+from hme.config.run import RunConfig
 from hme.partners.protocol import SocialPartner
 
 
@@ -96,8 +97,8 @@ def build_partner(domain: str, simulated: P, setup: PartnerSetup) -> P:
     return cast(P, partner)
 
 
-def partner_problem(config: Any) -> str | None:
-    """A one-line reason why ``config`` (a RunConfig) cannot have its partner now, or None.
+def partner_problem(config: RunConfig) -> str | None:
+    """A one-line reason why ``config`` cannot have its partner now, or None.
 
     For a partner other than the simulated one: the preset must ask its partner at all, the partner's
     extras must be installed, and a page's address must be bindable (the server starts with the first
@@ -105,8 +106,11 @@ def partner_problem(config: Any) -> str | None:
     kind = config.partner.kind
     if kind == SIMULATED:
         return None
-    asks = isinstance(config.trainer, AsksPartner)
-    reason = config.trainer.never_queries() if asks else f"trainer kind {config.kind!r} has no {kind} partner"
+    trainer = config.trainer
+    if isinstance(trainer, AsksPartner):
+        reason = trainer.never_queries()
+    else:
+        reason = f"trainer kind {config.kind!r} has no {kind} partner"
     if reason is not None:
         return (
             f"--partner {kind} needs a preset that asks its partner; {config.preset!r} never does "
