@@ -1,4 +1,5 @@
-"""Training start distribution (held block, pre-built stack), its options and the lifting diagnostics.
+"""Training start distribution (held block, pre-built stack, block below the gripper), its options and the
+lifting diagnostics.
 
 Real MuJoCo worlds: starts are checked for physical consistency (no interpenetration, a held block stays in
 the closed grip, a stack stands), the geometric grasp test against MuJoCo's finger contacts, and the
@@ -23,7 +24,7 @@ from hme.envs.scripted import run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import block_positions, held_blocks, lifted, tilted
 from hme.fetch.discoveries import read_discoveries
-from hme.fetch.starts import COPLANAR, HELD, STACK, StartSampler, StartsConfig
+from hme.fetch.starts import BELOW, COPLANAR, HELD, STACK, StartSampler, StartsConfig
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 
@@ -33,9 +34,16 @@ def _arranged(n_blocks: int, worlds: int, config: StartsConfig, seed: int = 0):
     env.reset(seed=seed)
     sampler = StartSampler(config, n_blocks, np.random.default_rng(seed))
     rows = np.arange(worlds)
-    draw = sampler.draw(env.blocks_clear_of_gripper(rows))
-    held, stack = draw.kinds == HELD, draw.kinds == STACK
-    obs = env.arrange_starts(rows[held], draw.held_blocks[held], rows[stack], draw.orders[stack])
+    draw = sampler.draw(env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows))
+    held, stack, below = draw.kinds == HELD, draw.kinds == STACK, draw.kinds == BELOW
+    obs = env.arrange_starts(
+        rows[held],
+        draw.held_blocks[held],
+        rows[stack],
+        draw.orders[stack],
+        rows[below],
+        draw.below_blocks[below],
+    )
     return env, draw, obs, sampler
 
 
@@ -112,12 +120,55 @@ def test_stack_starts_stand_and_follow_the_height_shares(n_blocks: int) -> None:
     assert (obs["achieved_goal"] == first).all()  # every stack still stands
 
 
+@pytest.mark.parametrize("n_blocks", [2, 3, 5])
+def test_below_starts_rest_under_the_gripper_one_descent_from_a_grasp(n_blocks: int) -> None:
+    env, draw, obs, sampler = _arranged(n_blocks, 24, StartsConfig(below=1.0))
+    below = draw.kinds == BELOW
+    crowded = sampler.metrics()["starts/crowded"]
+    assert below.sum() + crowded == 24 and below.sum() >= 18 and (draw.kinds[~below] == COPLANAR).all()
+    rows = np.flatnonzero(below)
+    block = draw.below_blocks[rows]
+    first = obs["observation"]
+    positions = block_positions(first, n_blocks)[rows, block]
+    assert np.abs(positions[:, :2] - first[rows, :2]).max() < 1e-6  # centred below the grip site
+    assert np.abs(positions[:, 2] - positions[0, 2]).max() < 1e-6 and positions[0, 2] < first[0, 2] - 0.1
+    assert (obs["achieved_goal"][rows, env.layout.on_table_index(0) + block] == 1).all()
+    assert _deepest_penetration(env) > -1e-3 and not held_blocks(first, n_blocks).any()
+    still = np.zeros((env.num_envs, 4))
+    for _ in range(10):
+        obs, *_ = env.step(still)
+    resting = block_positions(obs["observation"], n_blocks)[rows, block]
+    assert np.abs(resting - positions).max() < 1e-3 and _deepest_penetration(env) > -1e-3
+    # open while descending, close, raise: a grasp and a lift in 11 steps, with no horizontal move
+    script = [[0.0, 0.0, -1.0, 1.0]] * 3 + [[0.0, 0.0, 0.0, -1.0]] * 4 + [[0.0, 0.0, 1.0, -1.0]] * 4
+    trajectory = [obs["observation"]]
+    for action in script:
+        obs, *_ = env.step(np.tile(action, (env.num_envs, 1)))
+        trajectory.append(obs["observation"])
+    assert lifted(np.stack(trajectory, axis=1)[rows], n_blocks).all()
+    assert held_blocks(obs["observation"], n_blocks)[rows, block].all()
+
+
+def test_a_below_start_moves_the_block_already_under_the_gripper_and_skips_crowded_worlds() -> None:
+    sampler = StartSampler(StartsConfig(below=1.0), 3, np.random.default_rng(0))
+    under = np.array([[False, False, False], [False, True, False], [True, False, True]])
+    draw = sampler.draw(np.ones((3, 3), dtype=bool), under)
+    assert draw.kinds.tolist() == [BELOW, BELOW, COPLANAR] and draw.below_blocks.tolist()[1:] == [1, -1]
+    assert sampler.metrics()["starts/crowded"] == 1 and sampler.metrics()["starts/coplanar"] == 1
+    env = FetchManipulateVectorEnv(1, n_blocks=2, num_threads=1)
+    env.reset(seed=0)
+    world, ids = env._world, env._ids
+    world.qpos[0, ids.block_qpos[1, :2]] = world.site_xpos[0, ids.grip_site, :2] + [0.03, 0.0]
+    with pytest.raises(ValueError, match=r"another block within 0\.0707 m"):
+        env.arrange_starts(*([np.zeros(0, dtype=np.int64)] * 3), np.zeros((0, 2), np.int64), [0], [0])
+
+
 def test_the_start_types_follow_their_probabilities_and_draw_a_fixed_amount() -> None:
-    config = StartsConfig(held=0.3, stack=0.2)
+    config = StartsConfig(held=0.3, stack=0.2, below=0.1)
     sampler = StartSampler(config, 3, np.random.default_rng(5))
     kinds = sampler.draw(np.ones((4000, 3), dtype=bool)).kinds
-    shares = np.bincount(kinds, minlength=3) / kinds.size
-    assert np.allclose(shares, [0.5, 0.3, 0.2], atol=0.03)  # +-4 sd of 4000 draws
+    shares = np.bincount(kinds, minlength=4) / kinds.size
+    assert np.allclose(shares, [0.4, 0.3, 0.2, 0.1], atol=0.03)  # +-4 sd of 4000 draws
     one = StartSampler(config, 3, np.random.default_rng(5))
     other = StartSampler(StartsConfig(held=0.9, stack=0.1), 3, np.random.default_rng(5))
     one.draw(np.ones((7, 3), dtype=bool))
@@ -134,7 +185,9 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
 @pytest.mark.parametrize(
     ("option", "message"),
     [
-        (["trainer.starts.held=0.7", "trainer.starts.stack=0.5"], r"0\.7 \+ 0\.5 = 1\.2 exceeds 1"),
+        (["trainer.starts.held=0.7", "trainer.starts.stack=0.5"], r"0\.7 \+ 0\.5 \+ 0\.0 = 1\.2 exceeds 1"),
+        (["trainer.starts.held=0.5", "trainer.starts.below=0.6"], r"0\.5 \+ 0\.0 \+ 0\.6 = 1\.1 exceeds 1"),
+        (["trainer.starts.below=2"], r"below"),
         (["trainer.starts.held=-0.1"], r"held"),
         (["trainer.starts.stack=1.5"], r"stack"),
         (["trainer.starts.max_height=3"], r"max_height=3 exceeds n_blocks=2"),
@@ -189,6 +242,7 @@ def _starts_config(epochs: int, *extra: str):
     starts = (
         "trainer.starts.held=0.4",
         "trainer.starts.stack=0.3",
+        "trainer.starts.below=0.2",
         "trainer.her.strategy=future",
         "trainer.replay.stratified=true",
     )
@@ -196,41 +250,56 @@ def _starts_config(epochs: int, *extra: str):
 
 
 def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) -> None:
-    """The start RNG and the replay's strata survive a checkpoint: 2 epochs == 1 + resume + 1."""
+    """The start RNG and counts and the replay's strata survive a checkpoint: 2 epochs == 1 + resume + 1."""
     whole, split = run_whole_and_split(_starts_config, tmp_path)
     rows = read_metrics(whole.paths.metrics)
     assert comparable_rows(read_metrics(split / "metrics.csv")) == comparable_rows(rows)
     assert (split / "discoveries.csv").read_text() == (whole.paths.root / "discoveries.csv").read_text()
     last = rows[-1]
     assert last["starts/held"] > 0 and last["starts/stack"] > 0 and last["starts/coplanar"] > 0
+    assert last["starts/below"] > 0 and "starts/crowded" in last
     ended = {
-        name: sum(last[f"ended/{start}/{name}"] for start in ("coplanar", "held", "stack"))
+        name: sum(last[f"ended/{start}/{name}"] for start in ("coplanar", "held", "stack", "below"))
         for name in ("C1", "S2", "other")
     }
     assert ended == {name: last[f"ended/{name}"] for name in ended}
-    for column in ("lift_rate/held", "lift_rate/coplanar", "tilt_rate/stack", "train_rollouts/held/S2"):
+    columns = (
+        "lift_rate/held",
+        "lift_rate/coplanar",
+        "lift_rate/below",
+        "tilt_rate/stack",
+        "train_rollouts/held/S2",
+    )
+    for column in columns:
         assert column in last
     starts = {d.start for d in read_discoveries(whole.paths.root)}
-    assert starts <= {"coplanar", "held", "stack"} and starts - {"coplanar"}
+    assert starts <= {"coplanar", "held", "stack", "below"} and starts - {"coplanar"}
 
 
 def test_evaluation_starts_coplanar_whatever_the_training_starts(tmp_path: Path) -> None:
     """Epoch 0 (evaluation before training) is the same with and without non-coplanar training starts."""
     plain = run(resolve("individual", "tiny", SMALL_FETCH, seed=2, epochs=0), tmp_path / "a", progress=False)
     held = run(
-        _starts_config(0, "trainer.starts.held=1.0", "trainer.starts.stack=0"), tmp_path / "b", progress=False
+        _starts_config(0, "trainer.starts.held=1.0", "trainer.starts.stack=0", "trainer.starts.below=0"),
+        tmp_path / "b",
+        progress=False,
     )
     a, b = read_metrics(plain.paths.metrics), read_metrics(held.paths.metrics)
     assert comparable_rows(a) == comparable_rows(b) and a[0]["epoch"] == 0
 
 
 def test_coplanar_only_goal_memory_ignores_what_other_starts_reach(tmp_path: Path) -> None:
-    options = ("trainer.starts.held=1.0", "trainer.starts.stack=0", "trainer.starts.goals_from=coplanar")
+    options = (
+        "trainer.starts.held=1.0",
+        "trainer.starts.stack=0",
+        "trainer.starts.below=0",
+        "trainer.starts.goals_from=coplanar",
+    )
     result = run(_starts_config(1, *options), tmp_path / "run", progress=False)
     last = read_metrics(result.paths.metrics)[-1]
     assert last["starts/held"] > 0 and last["starts/coplanar"] == 0
     assert last["known_goals"] == 0 and read_discoveries(result.paths.root) == []
-    every = run(_starts_config(1, *options[:2]), tmp_path / "every", progress=False)
+    every = run(_starts_config(1, *options[:3]), tmp_path / "every", progress=False)
     assert read_metrics(every.paths.metrics)[-1]["known_goals"] > 0
     assert {d.start for d in read_discoveries(every.paths.root)} == {"held"}
 
@@ -245,7 +314,20 @@ def test_discoveries_written_before_the_start_column_still_read(tmp_path: Path) 
 def test_default_runs_draw_no_start_and_count_everything_coplanar(tmp_path: Path) -> None:
     result = run(resolve("individual", "tiny", SMALL_FETCH, seed=2, epochs=1), tmp_path / "r", progress=False)
     last = read_metrics(result.paths.metrics)[-1]
-    assert "starts/held" not in last and "ended/coplanar/S2" not in last
+    assert "starts/held" not in last and "starts/below" not in last and "ended/coplanar/S2" not in last
     assert "lift_rate/coplanar" in last and "lift_rate/held" not in last
     assert {d.start for d in read_discoveries(result.paths.root)} <= {"coplanar"}
     assert COPLANAR == 0
+
+
+def test_a_start_state_saved_before_below_starts_existed_still_loads() -> None:
+    sampler = StartSampler(StartsConfig(held=0.5), 2, np.random.default_rng(0))
+    old = {"rng": np.random.default_rng(3).bit_generator.state, "counts": np.array([4, 5, 0]), "lowered": 0}
+    sampler.load_state_dict(old)
+    assert sampler.counts.tolist() == [4, 5, 0, 0] and sampler.crowded == 0
+    assert sampler.metrics() == {
+        "starts/coplanar": 4,
+        "starts/held": 5,
+        "starts/stack": 0,
+        "starts/lowered": 0,
+    }

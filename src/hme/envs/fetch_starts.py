@@ -1,4 +1,5 @@
-"""Non-coplanar start states of Fetch Manipulate: a block held in the closed gripper, a pre-built stack.
+"""Non-coplanar start states of Fetch Manipulate: a block held in the closed gripper, a pre-built stack, a
+block right below the gripper.
 
 These arrange worlds that were just reset (blocks resting flat at their sampled positions, the gripper at
 its initial pose) and draw no random numbers: the caller says which block is held and which blocks form a
@@ -9,7 +10,11 @@ keeps them:
   its faces (:data:`HELD_FINGER_QPOS`, the opening the fingers settle at when they squeeze a 5 cm block);
   with the fingers kept closed it stays in the grip (docs/gangstr.md, "Training starts");
 * **stack**: the listed blocks are put on top of the first one, flat, centred, each
-  :data:`STACK_SPACING` above the one below, at rest (the first keeps its sampled table position).
+  :data:`STACK_SPACING` above the one below, at rest (the first keeps its sampled table position);
+* **below**: the block rests flat on the table with its centre right below the grip site, at rest, the
+  fingers as reset (closed: a grasp is then one opening, a descent of about 11 cm and a closing). No other
+  block may lie within ``MIN_BLOCK_SPACING`` of that spot (:func:`blocks_under_grip`), which the caller
+  checks.
 
 A stack of three or more blocks reaches the height of the fingers, so its base should be away from the
 gripper (:func:`stack_base_clear`); taking it is the caller's choice.
@@ -19,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hme.envs.fetch_core import WorldArrays
+from hme.envs.fetch_core import MIN_BLOCK_SPACING, WorldArrays
 from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z, SceneIds
 
 HELD_FINGER_QPOS = 0.0244
@@ -68,6 +73,36 @@ def stack_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, order: np.
         world.qvel[r[:, None], ids.block_dof[blocks]] = 0.0
 
 
+def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
+    """Put block ``blocks[i]`` of world ``rows[i]`` on the table right below that world's grip site."""
+    rows, blocks = np.asarray(rows, dtype=np.int64), np.asarray(blocks, dtype=np.int64)
+    if rows.shape != blocks.shape:
+        raise ValueError(f"rows and blocks must have the same shape, got {rows.shape} and {blocks.shape}")
+    if blocks.size and (blocks.min() < 0 or blocks.max() >= ids.n_blocks):
+        raise ValueError(f"blocks below the gripper must be in 0..{ids.n_blocks - 1}, got {blocks.tolist()}")
+    others = blocks_under_grip(world, ids, rows)
+    others[np.arange(rows.size), blocks] = False
+    if others.any():
+        raise ValueError(
+            f"worlds {rows[others.any(axis=1)].tolist()} have another block within {MIN_BLOCK_SPACING:.4f} m "
+            "of the grip site's table position"
+        )
+    qpos = ids.block_qpos[blocks]
+    world.qpos[rows[:, None], qpos[:, :2]] = world.site_xpos[rows, ids.grip_site][:, :2]
+    world.qpos[rows, qpos[:, 2]] = BLOCK_REST_Z
+    world.qpos[rows[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
+    world.qvel[rows[:, None], ids.block_dof[blocks]] = 0.0
+
+
+def blocks_under_grip(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N) whether each block of worlds ``rows`` lies (horizontally) within ``MIN_BLOCK_SPACING`` of the
+    grip site, where a block put below the gripper would touch it."""
+    grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
+    xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
+    result: np.ndarray = np.linalg.norm(xy - grip, axis=-1) < MIN_BLOCK_SPACING
+    return result
+
+
 def stack_base_clear(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
     """(n, N) whether each block of worlds ``rows`` rests far enough from the grip site to carry a stack
     of three or more under the fingers' height."""
@@ -81,7 +116,9 @@ __all__ = [
     "GRIPPER_CLEARANCE_XY",
     "HELD_FINGER_QPOS",
     "STACK_SPACING",
+    "blocks_under_grip",
     "hold_blocks",
+    "place_below",
     "stack_base_clear",
     "stack_blocks",
 ]

@@ -218,17 +218,24 @@ class FetchManipulateVectorEnv(VectorEnv):
         held_blocks: np.ndarray,
         stack_rows: np.ndarray,
         stack_orders: np.ndarray,
+        below_rows: np.ndarray | None = None,
+        below_blocks: np.ndarray | None = None,
     ) -> ObsDict:
         """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
         ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
-        the blocks of ``stack_orders[i]`` (base first, -1 padding); returns the observation."""
+        the blocks of ``stack_orders[i]`` (base first, -1 padding), world ``below_rows[i]`` has block
+        ``below_blocks[i]`` right below its gripper; returns the observation."""
         held_rows = np.asarray(held_rows, dtype=np.int64)
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
+        below_rows = np.zeros(0, dtype=np.int64) if below_rows is None else np.asarray(below_rows, np.int64)
         if held_rows.size:
             fetch_starts.hold_blocks(self._world, self._ids, held_rows, held_blocks)
         if stack_rows.size:
             fetch_starts.stack_blocks(self._world, self._ids, stack_rows, stack_orders)
-        rows = np.unique(np.concatenate([held_rows, stack_rows]))  # mujoco.batch wants sorted ids
+        if below_rows.size:
+            assert below_blocks is not None, "below_rows needs below_blocks"
+            fetch_starts.place_below(self._world, self._ids, below_rows, below_blocks)
+        rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows]))  # mujoco.batch wants sorted ids
         if rows.size:
             self.batch.forward(rows)
         return self._observation()
@@ -236,6 +243,10 @@ class FetchManipulateVectorEnv(VectorEnv):
     def blocks_clear_of_gripper(self, rows: np.ndarray) -> np.ndarray:
         """(n, N) whether each block of worlds ``rows`` may be the base of a stack of three or more."""
         return fetch_starts.stack_base_clear(self._world, self._ids, np.asarray(rows, dtype=np.int64))
+
+    def blocks_under_gripper(self, rows: np.ndarray) -> np.ndarray:
+        """(n, N) whether each block of worlds ``rows`` lies where a block put below the gripper would be."""
+        return fetch_starts.blocks_under_grip(self._world, self._ids, np.asarray(rows, dtype=np.int64))
 
     @property
     def goals(self) -> np.ndarray:

@@ -15,8 +15,8 @@ told before (internalized) is discovered when it is first reached. Columns (:dat
   from its goal source), ``frontier``, ``beyond`` or ``consolidation`` (the partner's goals), Go-Explore's
   ``stepping_stone`` and ``explore`` (:data:`hme.fetch.social.PHASE_NAMES`);
 * ``start``: how that rollout's episode started (:data:`hme.fetch.starts.START_NAMES`): ``coplanar``
-  (always, unless ``trainer.starts`` draws other starts), ``held`` or ``stack``. Files written before this
-  column existed read as ``coplanar``.
+  (always, unless ``trainer.starts`` draws other starts), ``held``, ``stack`` or ``below``. Files written
+  before this column existed read as ``coplanar``.
 
 Rows of one rollout come in world order. They are kept in memory during an epoch and appended (fsynced)
 when the epoch's training ends, before its checkpoint; on resume the runner drops the rows of epochs after

@@ -379,8 +379,10 @@ class SocialEpisodes:
         self.queries.load_state_dict(state["queries"])
         self.counts = {key: int(value) for key, value in state["counts"].items()}
         self.ended = np.array(state["ended"], dtype=np.int64)
-        if "ended_by_start" in state:  # older checkpoints had all starts coplanar
-            self.ended_by_start = np.array(state["ended_by_start"], dtype=np.int64)
+        if "ended_by_start" in state:  # older checkpoints had all starts coplanar, then three start types
+            ended = np.array(state["ended_by_start"], dtype=np.int64)
+            self.ended_by_start = np.zeros_like(self.ended_by_start)
+            self.ended_by_start[: ended.shape[0]] = ended
 
 
 __all__ = [

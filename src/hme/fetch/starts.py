@@ -1,4 +1,4 @@
-"""The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked.
+"""The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked, below.
 
 The paper starts every episode with the blocks resting apart on the table (*coplanar*). A stack is then
 reachable only by grasping and lifting a block first, which a 2-core budget almost never finds by chance
@@ -11,11 +11,16 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   a stack of two with probability ``stack_of_two``, else a height uniform over ``3..max_height``; the
   blocks uniform among the N, the base of a taller stack among those far enough from the gripper —
   if none is, the stack is built two high);
-* coplanar otherwise (``1 - held - stack``).
+* ``below``: probability that one block (uniform) rests on the table directly below the gripper, so
+  that reaching it is one straight descent (a stepping stone between coplanar starts, where the block must
+  first be reached, and held ones, where it is already grasped). A block already within
+  ``MIN_BLOCK_SPACING`` of the grip site's table position is the one moved there; when two are, the world
+  starts coplanar and is counted in ``starts/crowded``;
+* coplanar otherwise (``1 - held - stack - below``).
 
-Evaluation always starts coplanar. With ``held = stack = 0`` (the default) nothing is drawn, so every run
-keeps its rows. ``goals_from`` says whether configurations reached in episodes of a non-coplanar start
-become known goals (and stepping stones the partner sees) or only those of coplanar starts.
+Evaluation always starts coplanar. With ``held = stack = below = 0`` (the default) nothing is drawn, so
+every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a non-coplanar
+start become known goals (and stepping stones the partner sees) or only those of coplanar starts.
 """
 
 from __future__ import annotations
@@ -27,8 +32,8 @@ from typing import Any, Literal, TypedDict
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-COPLANAR, HELD, STACK = 0, 1, 2
-START_NAMES: dict[int, str] = {COPLANAR: "coplanar", HELD: "held", STACK: "stack"}
+COPLANAR, HELD, STACK, BELOW = 0, 1, 2, 3
+START_NAMES: dict[int, str] = {COPLANAR: "coplanar", HELD: "held", STACK: "stack", BELOW: "below"}
 """Start type ids (int8 in the runner and the rollout batches) and their names in metrics and files."""
 
 
@@ -41,6 +46,9 @@ class StartsConfig(BaseModel):
         0.0, ge=0.0, le=1.0, description="Probability of a start with one block in the closed gripper."
     )
     stack: float = Field(0.0, ge=0.0, le=1.0, description="Probability of a start on a pre-built stack.")
+    below: float = Field(
+        0.0, ge=0.0, le=1.0, description="Probability of a start with one block right below the gripper."
+    )
     stack_of_two: float = Field(
         0.7, ge=0.0, le=1.0, description="Share of stacks of two among pre-built stacks (DECSTR: 0.7)."
     )
@@ -55,17 +63,23 @@ class StartsConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_probabilities(self) -> StartsConfig:
-        if self.held + self.stack > 1.0 + 1e-12:
+        total = self.held + self.stack + self.below
+        if total > 1.0 + 1e-12:
             raise ValueError(
-                f"starts.held + starts.stack = {self.held} + {self.stack} = {self.held + self.stack} "
-                "exceeds 1 (the start types exclude each other; coplanar takes the rest)"
+                f"starts.held + starts.stack + starts.below = {self.held} + {self.stack} + {self.below} = "
+                f"{total} exceeds 1 (the start types exclude each other; coplanar takes the rest)"
             )
         return self
 
     @property
     def enabled(self) -> bool:
         """Whether any training start is not coplanar (only then is the start RNG drawn from)."""
-        return self.held > 0.0 or self.stack > 0.0
+        return self.held > 0.0 or self.stack > 0.0 or self.below > 0.0
+
+    def shares(self) -> dict[int, float]:
+        """The probability of each start type (coplanar takes the rest)."""
+        rest = 1.0 - self.held - self.stack - self.below
+        return {COPLANAR: rest, HELD: self.held, STACK: self.stack, BELOW: self.below}
 
     def height_limit(self, n_blocks: int) -> int:
         """The tallest stack built with ``n_blocks`` blocks."""
@@ -80,12 +94,14 @@ class StartsConfig(BaseModel):
             )
 
 
-class StartSamplerState(TypedDict):
-    """The sampler's checkpoint state: its generator's state, the start counts and ``lowered``."""
+class StartSamplerState(TypedDict, total=False):
+    """The sampler's checkpoint state: its generator's state, the start counts, ``lowered`` and
+    ``crowded`` (absent from checkpoints written before below starts existed)."""
 
     rng: Mapping[str, Any]
     counts: np.ndarray
     lowered: int
+    crowded: int
 
 
 @dataclass(frozen=True)
@@ -96,6 +112,8 @@ class StartDraw:
     """(n,) int8 start type of each world."""
     held_blocks: np.ndarray
     """(n,) the block each held start holds (-1 elsewhere)."""
+    below_blocks: np.ndarray
+    """(n,) the block each below start puts under the gripper (-1 elsewhere)."""
     orders: np.ndarray
     """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
 
@@ -116,22 +134,34 @@ class StartSampler:
         self.counts = np.zeros(len(START_NAMES), dtype=np.int64)
         self.lowered = 0
         """Taller stacks built two high because no block was clear of the gripper."""
+        self.crowded = 0
+        """Below starts made coplanar because two blocks lay under the gripper."""
 
-    def draw(self, clear: np.ndarray) -> StartDraw:
+    def draw(self, clear: np.ndarray, under: np.ndarray | None = None) -> StartDraw:
         """Start types for the worlds whose blocks' clearance from the gripper is ``clear`` ((n, N) bool,
-        :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`)."""
+        :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`) and whose blocks lying
+        under the grip site are ``under`` ((n, N) bool, ``blocks_under_gripper``; None: none is)."""
         n: int
         blocks: int
         n, blocks = clear.shape
+        under = np.zeros((n, blocks), dtype=bool) if under is None else np.asarray(under, dtype=bool)
+        if under.shape != clear.shape:
+            raise ValueError(f"under must have the shape of clear {clear.shape}, got {under.shape}")
         c = self.config
         u = self.rng.random(n)
         held_keys = self.rng.random((n, blocks))
         height_u = self.rng.random(n)
         order_keys = self.rng.random((n, blocks))
         kinds = np.full(n, COPLANAR, dtype=np.int8)
+        kinds[u < c.held + c.stack + c.below] = BELOW
         kinds[u < c.held + c.stack] = STACK
         kinds[u < c.held] = HELD
         held_blocks = np.where(kinds == HELD, held_keys.argmax(axis=1), -1)
+        # a below start moves the block already under the gripper if there is one (the same keys)
+        crowded = (kinds == BELOW) & (under.sum(axis=1) > 1)
+        kinds[crowded] = COPLANAR
+        below_keys = np.where(under, 1.0 + held_keys, held_keys)
+        below_blocks = np.where(kinds == BELOW, below_keys.argmax(axis=1), -1)
         limit = c.height_limit(blocks)
         # two high with probability stack_of_two, else uniform over 3..limit (the rest of the same uniform)
         rescaled = (height_u - c.stack_of_two) / max(1.0 - c.stack_of_two, 1e-12)
@@ -151,22 +181,36 @@ class StartSampler:
         orders[kinds != STACK] = -1
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
-        return StartDraw(kinds, held_blocks, orders)
+        self.crowded += int(crowded.sum())
+        return StartDraw(kinds, held_blocks, below_blocks, orders)
 
     def metrics(self) -> dict[str, float]:
         """``starts/<type>``: training starts of each type so far (``starts/lowered``: taller stacks built
-        two high)."""
-        out: dict[str, float] = {f"starts/{name}": int(self.counts[i]) for i, name in START_NAMES.items()}
+        two high; ``starts/below`` and ``starts/crowded``, below starts made coplanar, only where below
+        starts are drawn)."""
+        drawn = self.config.below > 0.0
+        names = {k: v for k, v in START_NAMES.items() if drawn or k != BELOW}
+        out: dict[str, float] = {f"starts/{name}": int(self.counts[i]) for i, name in names.items()}
         out["starts/lowered"] = self.lowered
+        if drawn:
+            out["starts/crowded"] = self.crowded
         return out
 
     def state_dict(self) -> StartSamplerState:
-        return {"rng": self.rng.bit_generator.state, "counts": self.counts.copy(), "lowered": self.lowered}
+        return {
+            "rng": self.rng.bit_generator.state,
+            "counts": self.counts.copy(),
+            "lowered": self.lowered,
+            "crowded": self.crowded,
+        }
 
     def load_state_dict(self, state: StartSamplerState) -> None:
         self.rng.bit_generator.state = state["rng"]
-        self.counts = np.array(state["counts"], dtype=np.int64)
+        counts = np.array(state["counts"], dtype=np.int64)
+        self.counts = np.zeros(len(START_NAMES), dtype=np.int64)
+        self.counts[: counts.size] = counts  # older checkpoints count three start types
         self.lowered = int(state["lowered"])
+        self.crowded = int(state.get("crowded", 0))
 
 
-__all__ = ["COPLANAR", "HELD", "STACK", "START_NAMES", "StartDraw", "StartSampler", "StartsConfig"]
+__all__ = ["BELOW", "COPLANAR", "HELD", "STACK", "START_NAMES", "StartDraw", "StartSampler", "StartsConfig"]

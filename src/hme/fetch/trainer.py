@@ -47,7 +47,7 @@ from hme.fetch.discoveries import WARMUP, DiscoveryLog
 from hme.fetch.episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.fetch.evaluation import EVAL_OPTIONS, EvalSettings, Evaluator
 from hme.fetch.social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
-from hme.fetch.starts import COPLANAR, HELD, STACK, START_NAMES, StartSampler, StartsConfig
+from hme.fetch.starts import COPLANAR, START_NAMES, StartSampler, StartsConfig
 from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.her import goal_statistics
@@ -354,8 +354,7 @@ class FetchTrainer:
             if s.starts.enabled
             else None
         )
-        shares = {COPLANAR: 1.0 - s.starts.held - s.starts.stack, HELD: s.starts.held, STACK: s.starts.stack}
-        self._start_types = tuple(kind for kind, share in shares.items() if share > 0.0)
+        self._start_types = tuple(kind for kind, share in s.starts.shares().items() if share > 0.0)
         self.social.start_types = self._start_types if s.starts.enabled else ()
         self.lift = LiftDiagnostics(s.n_blocks)
         self.runner = EpisodeRunner(

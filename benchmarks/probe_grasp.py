@@ -1,0 +1,415 @@
+"""Where the approach -> grasp -> lift chain breaks: direct policy rollouts towards S2 goals from checkpoints.
+
+``python benchmarks/probe_grasp.py RUN_DIR [RUN_DIR ...] --rollouts 200 --out PREFIX``
+
+Each run's ``config.json``, ``checkpoints/latest.pt`` and ``metrics.csv`` are copied into a temporary
+directory first (the runs may be training and rewriting them) and the run is loaded from the copy with
+:func:`hme.api.load_run`. Its policy then pursues each stacking goal (S2 for two blocks: the class of its
+block count with one stack of two) directly, without the planner, for ``rollout_length`` steps (what one
+rollout towards one (sub-)goal lasts in the run's planner evaluation; ``eval_direct_steps`` for a run that
+evaluates directly), from
+
+* **coplanar** starts (the evaluation's: blocks resting apart on the table), and
+* **held** starts (the trainer's: the same reset, then the goal's upper block put in the closed gripper by
+  :meth:`FetchManipulateVectorEnv.arrange_starts`),
+
+with the deterministic policy (tanh of the mean, as evaluation), the stochastic one (as training) and
+uniformly random actions (a reference that needs no run; computed once per block count and horizon).
+
+Per rollout the block that must end on top (the upper block of the goal's ``above`` predicate) is
+followed: grip-site distance, summed finger opening, held (:func:`hme.fetch.diagnostics.held_blocks`)
+and height above rest. Writes ``PREFIX.json`` (all numbers) and ``PREFIX.md`` (a table per run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hme.api import LoadedRun, load_run
+from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z
+from hme.envs.vector import FetchManipulateVectorEnv
+from hme.fetch.diagnostics import LIFT_HEIGHT, block_positions, held_blocks
+from hme.goals.evaluation import evaluation_classes
+from hme.semantics.layout import layout
+
+ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+NEAR = 0.03
+"""Grip-site distance (m) to the upper block that counts as an approach."""
+OPEN_WIDTH = 2.0 * BLOCK_HALF_SIZE + 0.005
+"""Summed finger opening (m) wider than a block, with a margin."""
+KEEP_STEPS = (10, 25)
+"""Steps after which held starts report the share still holding (and at the last step)."""
+POLICIES = ("deterministic", "stochastic", "random")
+START_TYPES = ("coplanar", "held")
+
+
+def stack_goals(n_blocks: int) -> tuple[str, np.ndarray]:
+    """The class name of the stacks of two and its configurations (S2)."""
+    return "S2", evaluation_classes(n_blocks)["S2"]
+
+
+def upper_blocks(goals: np.ndarray, n_blocks: int) -> np.ndarray:
+    """(G,) the block that is above another in each S2 goal (its single true ``above`` predicate)."""
+    lay = layout(n_blocks)
+    above = goals[:, lay.above_slice] > 0
+    if not (above.sum(axis=1) == 1).all():
+        raise ValueError("every goal must have exactly one above predicate (class S2)")
+    result: np.ndarray = lay.above_pair_array[above.argmax(axis=1), 0]
+    return result
+
+
+def copy_run(run_dir: Path, into: Path) -> dict[str, Any]:
+    """Copy config.json, checkpoints/latest.pt and metrics.csv of ``run_dir`` into ``into``; returns the
+    last metrics row (as strings)."""
+    (into / "checkpoints").mkdir(parents=True)
+    shutil.copy2(run_dir / "config.json", into / "config.json")
+    shutil.copy2(run_dir / "checkpoints" / "latest.pt", into / "checkpoints" / "latest.pt")
+    rows: list[dict[str, str]] = []
+    if (run_dir / "metrics.csv").is_file():
+        shutil.copy2(run_dir / "metrics.csv", into / "probe_metrics.csv")
+        with open(into / "probe_metrics.csv", newline="") as handle:
+            rows = list(csv.DictReader(handle))
+    return {"rows": rows}
+
+
+def metrics_row(rows: list[dict[str, str]], epoch: int) -> dict[str, str]:
+    """The metrics row of ``epoch`` (else the last row; empty without rows)."""
+    for row in reversed(rows):
+        if row.get("epoch") == str(epoch):
+            return row
+    return rows[-1] if rows else {}
+
+
+def rollout(
+    env: FetchManipulateVectorEnv,
+    act: ActFn,
+    goals: np.ndarray,
+    upper: np.ndarray,
+    seeds: np.ndarray,
+    held: bool,
+    steps: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One batched rollout of ``env.num_envs`` worlds; returns (K, T+1, O) observations and (K, T+1, D)
+    configurations."""
+    k = env.num_envs
+    obs, _ = env.reset(seed=seeds, options={"goals": goals})
+    if held:
+        obs = env.arrange_starts(
+            np.arange(k), upper, np.zeros(0, dtype=np.int64), np.zeros((0, env.n_blocks), dtype=np.int64)
+        )
+    observations = np.empty((k, steps + 1, obs["observation"].shape[1]), dtype=np.float32)
+    achieved = np.empty((k, steps + 1, env.layout.dim), dtype=np.int8)
+    observations[:, 0], achieved[:, 0] = obs["observation"], obs["achieved_goal"]
+    for t in range(steps):
+        action = act(obs["observation"], obs["achieved_goal"], obs["desired_goal"])
+        obs, _, _, _, _ = env.step(action)
+        observations[:, t + 1], achieved[:, t + 1] = obs["observation"], obs["achieved_goal"]
+    return observations, achieved
+
+
+def summarise(
+    observations: np.ndarray, achieved: np.ndarray, goals: np.ndarray, upper: np.ndarray, n_blocks: int
+) -> dict[str, Any]:
+    """Shares over rollouts of the approach / opening / grasp / lift / goal chain for the upper block."""
+    k, steps = observations.shape[0], observations.shape[1] - 1
+    rows = np.arange(k)
+    block = block_positions(observations, n_blocks)[rows, :, upper]  # (K, T+1, 3)
+    dist = np.linalg.norm(observations[..., :3] - block, axis=-1)
+    opening = observations[..., 3:5].sum(axis=-1)
+    holding = held_blocks(observations, n_blocks)[rows, :, upper]  # (K, T+1)
+    height = block[..., 2] - BLOCK_REST_Z
+    xy = observations[..., :2] - block[..., :2]
+    near = dist <= NEAR
+    in_goal = (achieved == goals[:, None]).all(axis=-1)  # (K, T+1)
+    lifted = holding & (height >= LIFT_HEIGHT)
+    out: dict[str, Any] = {
+        "rollouts": int(k),
+        "steps": int(steps),
+        "approach": float(near.any(axis=1).mean()),
+        "open_near": float((near & (opening > OPEN_WIDTH)).any(axis=1).mean()),
+        "ever_hold": float(holding.any(axis=1).mean()),
+        "hold_after_start": float(holding[:, 1:].any(axis=1).mean()),
+        "lift": float(lifted.any(axis=1).mean()),
+        "lift_after_start": float(lifted[:, 1:].any(axis=1).mean()),
+        "end_goal": float(in_goal[:, -1].mean()),
+        "ever_goal": float(in_goal[:, 1:].any(axis=1).mean()),
+        "median_min_dist": float(np.median(dist.min(axis=1))),
+        "median_final_dist": float(np.median(dist[:, -1])),
+        "median_min_xy_dist": float(np.median(np.linalg.norm(xy, axis=-1).min(axis=1))),
+        "median_min_grip_height": float(np.median(observations[..., 2].min(axis=1) - BLOCK_REST_Z)),
+        "median_max_height_held": float(np.median(np.where(holding, height, 0.0).max(axis=1))),
+        "hold_step0": float(holding[:, 0].mean()),
+        "mean_opening_near": float(opening[near].mean()) if near.any() else float("nan"),
+        "mean_opening": float(opening.mean()),
+    }
+    kept = np.logical_and.accumulate(holding, axis=1)  # held at every step so far
+    for t in (*KEEP_STEPS, steps):
+        t = min(t, steps)
+        out[f"kept_{t}"] = float(kept[:, t].mean())
+        out[f"holding_at_{t}"] = float(holding[:, t].mean())
+    out["kept_all"] = float(kept[:, -1].mean())
+    return out
+
+
+def run_batches(
+    act: ActFn,
+    goals: np.ndarray,
+    upper: np.ndarray,
+    seeds: np.ndarray,
+    held: bool,
+    steps: int,
+    n_blocks: int,
+    worlds: int,
+    envs: dict[int, FetchManipulateVectorEnv],
+    before_batch: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """All rollouts in batches of at most ``worlds`` worlds; summarised together."""
+    parts: list[tuple[np.ndarray, np.ndarray]] = []
+    for start in range(0, goals.shape[0], worlds):
+        end = min(start + worlds, goals.shape[0])
+        size = end - start
+        if size not in envs:
+            envs[size] = FetchManipulateVectorEnv(size, n_blocks=n_blocks, num_threads=1)
+        if before_batch is not None:
+            before_batch(start)
+        parts.append(
+            rollout(envs[size], act, goals[start:end], upper[start:end], seeds[start:end], held, steps)
+        )
+    observations = np.concatenate([p[0] for p in parts])
+    achieved = np.concatenate([p[1] for p in parts])
+    return summarise(observations, achieved, goals, upper, n_blocks)
+
+
+def horizon(run: LoadedRun) -> tuple[int, str]:
+    """Steps the run's evaluation gives one goal: ``rollout_length`` (planner) or ``eval_direct_steps``."""
+    trainer: Any = run.trainer  # the Fetch trainer (the Trainer protocol has no settings)
+    s = trainer.settings
+    if s.eval_protocol == "direct":
+        return int(s.eval_direct_steps), "eval_direct_steps (direct evaluation)"
+    return int(s.rollout_length), "rollout_length (one planner sub-goal rollout)"
+
+
+def random_act(seed: int) -> ActFn:
+    """Uniform actions in [-1, 1] from a seeded generator."""
+    rng = np.random.default_rng(seed)
+
+    def act(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)
+
+    return act
+
+
+def probe_run(
+    run_dir: Path,
+    args: argparse.Namespace,
+    random_cache: dict[tuple[int, int, str], dict[str, Any]],
+) -> dict[str, Any]:
+    """Copy, load and probe one run; returns its results."""
+    with tempfile.TemporaryDirectory(prefix="probe_grasp_") as tmp:
+        snapshot = copy_run(run_dir, Path(tmp) / "run")
+        with load_run(Path(tmp) / "run") as run:
+            trainer: Any = run.trainer
+            n_blocks = int(trainer.settings.n_blocks)
+            steps, steps_from = horizon(run)
+            if args.steps is not None:
+                steps, steps_from = args.steps, "--steps"
+            row = metrics_row(snapshot["rows"], run.epoch)
+            info: dict[str, Any] = {
+                "run_dir": str(run_dir),
+                "checkpoint_epoch": run.epoch,
+                "metrics_epoch": int(row["epoch"]) if row else None,
+                "env_steps": int(float(row["env_steps"])) if row else None,
+                "metrics_sr_S2": float(row["sr/S2"]) if row and "sr/S2" in row else None,
+                "metrics_sr_C1": float(row["sr/C1"]) if row and "sr/C1" in row else None,
+                "n_blocks": n_blocks,
+                "steps": steps,
+                "steps_from": steps_from,
+                "eval_protocol": trainer.settings.eval_protocol,
+            }
+            name, members = stack_goals(n_blocks)
+            rng = np.random.default_rng(args.seed)
+            goals = members[rng.permutation(np.resize(np.arange(members.shape[0]), args.rollouts))]
+            upper = upper_blocks(goals, n_blocks)
+            seeds = rng.integers(0, 2**31 - 1, size=args.rollouts)
+            info["goal_class"] = name
+            envs: dict[int, FetchManipulateVectorEnv] = {}
+            agent = trainer.agent
+
+            def reseed_agent(offset: int) -> None:
+                generator = getattr(agent, "generator", None)
+                if generator is not None:
+                    generator.manual_seed(args.seed + offset)
+                torch.manual_seed(args.seed + offset)
+
+            acts: dict[str, ActFn] = {
+                "deterministic": trainer.act_deterministic,
+                "stochastic": trainer.act,
+            }
+            results: dict[str, dict[str, Any]] = {}
+            try:
+                for policy in POLICIES:
+                    for start in START_TYPES:
+                        began = time.perf_counter()
+                        key = (n_blocks, steps, start)
+                        if policy == "random" and key in random_cache:
+                            results[f"{policy}/{start}"] = random_cache[key]
+                            print(f"  {run_dir.name}: {policy}/{start} (reused)", flush=True)
+                            continue
+                        act = random_act(args.seed + 1) if policy == "random" else acts[policy]
+                        numbers = run_batches(
+                            act,
+                            goals,
+                            upper,
+                            seeds,
+                            start == "held",
+                            steps,
+                            n_blocks,
+                            args.worlds,
+                            envs,
+                            reseed_agent if policy == "stochastic" else None,
+                        )
+                        results[f"{policy}/{start}"] = numbers
+                        if policy == "random":
+                            random_cache[key] = numbers
+                        print(
+                            f"  {run_dir.name}: {policy}/{start}: approach {numbers['approach']:.2f} "
+                            f"open {numbers['open_near']:.2f} hold {numbers['ever_hold']:.2f} "
+                            f"lift {numbers['lift']:.2f} goal {numbers['end_goal']:.2f} "
+                            f"({time.perf_counter() - began:.0f} s)",
+                            flush=True,
+                        )
+            finally:
+                for env in envs.values():
+                    env.close()
+    return {**info, "results": results}
+
+
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("approach", "≤3 cm"),
+    ("open_near", "open ≤3 cm"),
+    ("ever_hold", "hold"),
+    ("hold_after_start", "hold t≥1"),
+    ("lift", "lift"),
+    ("end_goal", "end S2"),
+    ("ever_goal", "S2 any"),
+    ("median_min_dist", "med min d (m)"),
+    ("median_min_xy_dist", "med min xy d (m)"),
+    ("median_min_grip_height", "med min grip h (m)"),
+)
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """Readable tables, one per run."""
+    lines = [
+        "# Grasp probe: approach -> open -> grasp -> lift towards S2",
+        "",
+        f"Command: `{report['command']}`  ",
+        f"Commit: `{report['commit']}`, seed {report['seed']}, {report['rollouts']} rollouts per cell "
+        f"(goals split evenly over the S2 configurations; the same starts and goals for every policy).",
+        "",
+        f"Upper block = the goal's block on top. ≤3 cm: grip site within {NEAR} m of it at some step; open "
+        f"≤3 cm: also fingers summed > {OPEN_WIDTH:.3f} m there; hold: held_blocks true at some step (t≥1: "
+        f"after the start); lift: held and ≥ {LIFT_HEIGHT} m above rest; end S2: last configuration = goal; "
+        "med min: medians over rollouts of the smallest grip-to-block distance (3-D, horizontal) and of "
+        "the grip site's lowest height above a resting block's centre. "
+        "Held starts put the upper block in the closed gripper at the initial grip site (about 0.11 m above "
+        "rest, so lift is true at step 0); kept t: held at every step 0..t.",
+        "",
+    ]
+    for run in report["runs"]:
+        lines += [
+            f"## {Path(run['run_dir']).name}",
+            "",
+            f"Checkpoint epoch {run['checkpoint_epoch']}, {run['env_steps']} env steps (metrics.csv row of "
+            f"epoch {run['metrics_epoch']}: sr/S2 {run['metrics_sr_S2']}, sr/C1 {run['metrics_sr_C1']}); "
+            f"{run['steps']} steps per rollout ({run['steps_from']}).",
+            "",
+            "| policy | start | " + " | ".join(label for _, label in COLUMNS) + " |",
+            "|---|---|" + "---:|" * len(COLUMNS),
+        ]
+        for key, numbers in run["results"].items():
+            policy, start = key.split("/")
+            cells = [
+                f"{numbers[name]:.3f}" if name.startswith("median") else f"{numbers[name]:.2f}"
+                for name, _ in COLUMNS
+            ]
+            lines.append(f"| {policy} | {start} | " + " | ".join(cells) + " |")
+        steps = run["steps"]
+        lines += ["", "Held starts, share still holding (held at every step so far):", ""]
+        keep = [t for t in (0, *KEEP_STEPS) if t < steps]
+        lines.append("| policy | " + " | ".join(f"kept {t}" for t in (*keep[1:], steps)) + " | end S2 |")
+        lines.append("|---|" + "---:|" * (len(keep) + 1))
+        for policy in POLICIES:
+            numbers = run["results"][f"{policy}/held"]
+            cells = [f"{numbers[f'kept_{t}']:.2f}" for t in (*keep[1:], steps)]
+            lines.append(f"| {policy} | " + " | ".join(cells) + f" | {numbers['end_goal']:.2f} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def git_commit() -> str:
+    """``git rev-parse --short HEAD`` of the repository holding this script."""
+    try:
+        done = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return done.stdout.strip()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse the arguments, probe every run, write the JSON and Markdown reports."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories (read only)")
+    parser.add_argument("--rollouts", type=int, default=200, help="rollouts per policy and start type")
+    parser.add_argument("--worlds", type=int, default=200, help="worlds stepped together")
+    parser.add_argument("--steps", type=int, default=None, help="override the run's evaluation horizon")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/grasp_probe"))
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    report: dict[str, Any] = {
+        "command": " ".join(["python", *sys.argv]) if argv is None else " ".join(["probe_grasp.py", *argv]),
+        "commit": git_commit(),
+        "seed": args.seed,
+        "rollouts": args.rollouts,
+        "near_m": NEAR,
+        "open_width_m": OPEN_WIDTH,
+        "lift_height_m": LIFT_HEIGHT,
+        "runs": [],
+    }
+    random_cache: dict[tuple[int, int, str], dict[str, Any]] = {}
+    for run_dir in args.run_dirs:
+        began = time.perf_counter()
+        print(f"{run_dir}: probing", flush=True)
+        report["runs"].append(probe_run(run_dir, args, random_cache))
+        print(f"{run_dir}: done in {time.perf_counter() - began:.0f} s", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = Path(f"{args.out}.json"), Path(f"{args.out}.md")
+    json_path.write_text(json.dumps(report, indent=2) + "\n")
+    md_path.write_text(markdown(report))
+    print(f"wrote {json_path} and {md_path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
