@@ -169,6 +169,7 @@ def test_learners_option_is_validated() -> None:
         FetchTrainer(config, TrainerContext(None, logging.getLogger("test"), "cuda"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("preset", "small"), [("individual", SMALL_FETCH), ("hme-50", SMALL_HME)], ids=["individual", "hme-50"]
 )

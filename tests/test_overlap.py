@@ -131,6 +131,7 @@ def test_overlapped_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
     assert _comparable(read_metrics(split_dir / "metrics.csv")) == _comparable(rows_whole)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("loop", "learners"),
     [("sequential", 1), ("overlapped", 1), ("sequential", 2)],

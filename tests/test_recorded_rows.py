@@ -80,7 +80,7 @@ def _differences(rerun: list[dict[str, str]], recorded: list[dict[str, str]]) ->
     return found
 
 
-@pytest.mark.slow
+@pytest.mark.slow(first=True)  # the longest test: three runs side by side
 def test_reruns_give_the_recorded_rows(tmp_path: Path) -> None:
     recorded_machine = json.loads(FINGERPRINT.read_text())
     here = describe()
