@@ -114,9 +114,7 @@ def test_store_logs_each_first_reach_with_its_source(tmp_path: Path) -> None:
             )
 
         trainer.counters["env_steps"] = 1000
-        trainer.store(
-            batch([FAR, STACK, FAR, CLOSE], [INDIVIDUAL, BEYOND, FRONTIER, FRONTIER], [5, 6, 7, 8])
-        )
+        trainer.store(batch([FAR, STACK, FAR, CLOSE], [INDIVIDUAL, BEYOND, FRONTIER, FRONTIER], [5, 6, 7, 8]))
         trainer.store(batch([STACK, CLOSE], [FRONTIER, INDIVIDUAL], [9, 10]))  # a repeat; close not stable
         assert trainer.social.beyond_phase(stack) == CONSOLIDATION  # reached now
         trainer._warming_up = True

@@ -36,13 +36,21 @@ GRIPPER_CLEARANCE_XY = 0.10
 (measured: 5.5 cm for three, 9.5 cm for four or five, the worst direction of 16)."""
 
 
-def hold_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
-    """Put block ``blocks[i]`` of world ``rows[i]`` in that world's closed gripper (at rest)."""
+def _one_block_per_world(
+    ids: SceneIds, rows: np.ndarray, blocks: np.ndarray, what: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """``rows`` and ``blocks`` as int64 arrays of one shape, the blocks in 0..N-1 (else a ValueError)."""
     rows, blocks = np.asarray(rows, dtype=np.int64), np.asarray(blocks, dtype=np.int64)
     if rows.shape != blocks.shape:
         raise ValueError(f"rows and blocks must have the same shape, got {rows.shape} and {blocks.shape}")
     if blocks.size and (blocks.min() < 0 or blocks.max() >= ids.n_blocks):
-        raise ValueError(f"held blocks must be in 0..{ids.n_blocks - 1}, got {blocks.tolist()}")
+        raise ValueError(f"{what} must be in 0..{ids.n_blocks - 1}, got {blocks.tolist()}")
+    return rows, blocks
+
+
+def hold_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
+    """Put block ``blocks[i]`` of world ``rows[i]`` in that world's closed gripper (at rest)."""
+    rows, blocks = _one_block_per_world(ids, rows, blocks, "held blocks")
     qpos = ids.block_qpos[blocks]  # (n, 7)
     world.qpos[rows[:, None], qpos[:, :3]] = world.site_xpos[rows, ids.grip_site]
     world.qpos[rows[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
@@ -75,11 +83,7 @@ def stack_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, order: np.
 
 def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
     """Put block ``blocks[i]`` of world ``rows[i]`` on the table right below that world's grip site."""
-    rows, blocks = np.asarray(rows, dtype=np.int64), np.asarray(blocks, dtype=np.int64)
-    if rows.shape != blocks.shape:
-        raise ValueError(f"rows and blocks must have the same shape, got {rows.shape} and {blocks.shape}")
-    if blocks.size and (blocks.min() < 0 or blocks.max() >= ids.n_blocks):
-        raise ValueError(f"blocks below the gripper must be in 0..{ids.n_blocks - 1}, got {blocks.tolist()}")
+    rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks below the gripper")
     others = blocks_under_grip(world, ids, rows)
     others[np.arange(rows.size), blocks] = False
     if others.any():
