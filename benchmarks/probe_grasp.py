@@ -11,7 +11,9 @@ evaluates directly), from
 
 * **coplanar** starts (the evaluation's: blocks resting apart on the table), and
 * **held** starts (the trainer's: the same reset, then the goal's upper block put in the closed gripper by
-  :meth:`FetchManipulateVectorEnv.arrange_starts`),
+  :meth:`FetchManipulateVectorEnv.arrange_starts`), and
+* **below** starts (the trainer's ``trainer.starts.below``: the upper block put on the table right below
+  the gripper; a world where another block lies there stays coplanar, counted in ``crowded``),
 
 with the deterministic policy (tanh of the mean, as evaluation), the stochastic one (as training) and
 uniformly random actions (a reference that needs no run; computed once per block count and horizon).
@@ -54,7 +56,7 @@ OPEN_WIDTH = 2.0 * BLOCK_HALF_SIZE + 0.005
 KEEP_STEPS = (10, 25)
 """Steps after which held starts report the share still holding (and at the last step)."""
 POLICIES = ("deterministic", "stochastic", "random")
-START_TYPES = ("coplanar", "held")
+START_TYPES = ("coplanar", "held", "below")
 
 
 def stack_goals(n_blocks: int) -> tuple[str, np.ndarray]:
@@ -100,17 +102,23 @@ def rollout(
     goals: np.ndarray,
     upper: np.ndarray,
     seeds: np.ndarray,
-    held: bool,
+    start: str,
     steps: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """One batched rollout of ``env.num_envs`` worlds; returns (K, T+1, O) observations and (K, T+1, D)
-    configurations."""
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """One batched rollout of ``env.num_envs`` worlds from ``start`` starts; returns (K, T+1, O)
+    observations, (K, T+1, D) configurations and the number of below starts left coplanar (crowded)."""
     k = env.num_envs
     obs, _ = env.reset(seed=seeds, options={"goals": goals})
-    if held:
-        obs = env.arrange_starts(
-            np.arange(k), upper, np.zeros(0, dtype=np.int64), np.zeros((0, env.n_blocks), dtype=np.int64)
-        )
+    none, no_stack = np.zeros(0, dtype=np.int64), np.zeros((0, env.n_blocks), dtype=np.int64)
+    crowded = 0
+    if start == "held":
+        obs = env.arrange_starts(np.arange(k), upper, none, no_stack)
+    elif start == "below":
+        others = env.blocks_under_gripper(np.arange(k))
+        others[np.arange(k), upper] = False
+        free = np.flatnonzero(~others.any(axis=1))
+        crowded = k - free.size
+        obs = env.arrange_starts(none, none, none, no_stack, free, upper[free])
     observations = np.empty((k, steps + 1, obs["observation"].shape[1]), dtype=np.float32)
     achieved = np.empty((k, steps + 1, env.layout.dim), dtype=np.int8)
     observations[:, 0], achieved[:, 0] = obs["observation"], obs["achieved_goal"]
@@ -118,7 +126,7 @@ def rollout(
         action = act(obs["observation"], obs["achieved_goal"], obs["desired_goal"])
         obs, _, _, _, _ = env.step(action)
         observations[:, t + 1], achieved[:, t + 1] = obs["observation"], obs["achieved_goal"]
-    return observations, achieved
+    return observations, achieved, crowded
 
 
 def summarise(
@@ -170,7 +178,7 @@ def run_batches(
     goals: np.ndarray,
     upper: np.ndarray,
     seeds: np.ndarray,
-    held: bool,
+    start: str,
     steps: int,
     n_blocks: int,
     worlds: int,
@@ -178,20 +186,20 @@ def run_batches(
     before_batch: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """All rollouts in batches of at most ``worlds`` worlds; summarised together."""
-    parts: list[tuple[np.ndarray, np.ndarray]] = []
-    for start in range(0, goals.shape[0], worlds):
-        end = min(start + worlds, goals.shape[0])
-        size = end - start
+    parts: list[tuple[np.ndarray, np.ndarray, int]] = []
+    for first in range(0, goals.shape[0], worlds):
+        end = min(first + worlds, goals.shape[0])
+        size = end - first
         if size not in envs:
             envs[size] = FetchManipulateVectorEnv(size, n_blocks=n_blocks, num_threads=1)
         if before_batch is not None:
-            before_batch(start)
+            before_batch(first)
         parts.append(
-            rollout(envs[size], act, goals[start:end], upper[start:end], seeds[start:end], held, steps)
+            rollout(envs[size], act, goals[first:end], upper[first:end], seeds[first:end], start, steps)
         )
     observations = np.concatenate([p[0] for p in parts])
     achieved = np.concatenate([p[1] for p in parts])
-    return summarise(observations, achieved, goals, upper, n_blocks)
+    return {**summarise(observations, achieved, goals, upper, n_blocks), "crowded": sum(p[2] for p in parts)}
 
 
 def horizon(run: LoadedRun) -> tuple[int, str]:
@@ -275,7 +283,7 @@ def probe_run(
                             goals,
                             upper,
                             seeds,
-                            start == "held",
+                            start,
                             steps,
                             n_blocks,
                             args.worlds,
@@ -327,7 +335,9 @@ def markdown(report: dict[str, Any]) -> str:
         "med min: medians over rollouts of the smallest grip-to-block distance (3-D, horizontal) and of "
         "the grip site's lowest height above a resting block's centre. "
         "Held starts put the upper block in the closed gripper at the initial grip site (about 0.11 m above "
-        "rest, so lift is true at step 0); kept t: held at every step 0..t.",
+        "rest, so lift is true at step 0); kept t: held at every step 0..t. Below starts put it on the table "
+        "right below the grip site (fingers closed, as reset); a world with another block there stays "
+        "coplanar (counted below each table).",
         "",
     ]
     for run in report["runs"]:
@@ -348,6 +358,12 @@ def markdown(report: dict[str, Any]) -> str:
                 for name, _ in COLUMNS
             ]
             lines.append(f"| {policy} | {start} | " + " | ".join(cells) + " |")
+        crowded = {
+            key: numbers["crowded"] for key, numbers in run["results"].items() if key.endswith("/below")
+        }
+        if crowded:
+            counts = ", ".join(f"{key.split('/')[0]} {n}" for key, n in crowded.items())
+            lines += ["", f"Below starts left coplanar (another block under the gripper): {counts}."]
         steps = run["steps"]
         lines += ["", "Held starts, share still holding (held at every step so far):", ""]
         keep = [t for t in (0, *KEEP_STEPS) if t < steps]
