@@ -34,16 +34,7 @@ def _arranged(n_blocks: int, worlds: int, config: StartsConfig, seed: int = 0):
     env.reset(seed=seed)
     sampler = StartSampler(config, n_blocks, np.random.default_rng(seed))
     rows = np.arange(worlds)
-    draw = sampler.draw(env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows))
-    held, stack, below = draw.kinds == HELD, draw.kinds == STACK, draw.kinds == BELOW
-    obs = env.arrange_starts(
-        rows[held],
-        draw.held_blocks[held],
-        rows[stack],
-        draw.orders[stack],
-        rows[below],
-        draw.below_blocks[below],
-    )
+    draw, obs = sampler.start(env, rows)
     return env, draw, obs, sampler
 
 

@@ -98,21 +98,25 @@ def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.
     world.qvel[rows[:, None], ids.block_dof[blocks]] = 0.0
 
 
+def _distances_from_grip_xy(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N) horizontal distance of each block of worlds ``rows`` from that world's grip site."""
+    grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
+    xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
+    result: np.ndarray = np.linalg.norm(xy - grip, axis=-1)
+    return result
+
+
 def blocks_under_grip(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
     """(n, N) whether each block of worlds ``rows`` lies (horizontally) within ``MIN_BLOCK_SPACING`` of the
     grip site, where a block put below the gripper would touch it."""
-    grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
-    xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
-    result: np.ndarray = np.linalg.norm(xy - grip, axis=-1) < MIN_BLOCK_SPACING
+    result: np.ndarray = _distances_from_grip_xy(world, ids, rows) < MIN_BLOCK_SPACING
     return result
 
 
 def stack_base_clear(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
     """(n, N) whether each block of worlds ``rows`` rests far enough from the grip site to carry a stack
     of three or more under the fingers' height."""
-    grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
-    xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
-    result: np.ndarray = np.linalg.norm(xy - grip, axis=-1) > GRIPPER_CLEARANCE_XY
+    result: np.ndarray = _distances_from_grip_xy(world, ids, rows) > GRIPPER_CLEARANCE_XY
     return result
 
 

@@ -233,7 +233,8 @@ class FetchManipulateVectorEnv(VectorEnv):
         if stack_rows.size:
             fetch_starts.stack_blocks(self._world, self._ids, stack_rows, stack_orders)
         if below_rows.size:
-            assert below_blocks is not None, "below_rows needs below_blocks"
+            if below_blocks is None:
+                raise ValueError(f"below_rows {below_rows.tolist()} need below_blocks (one block per world)")
             fetch_starts.place_below(self._world, self._ids, below_rows, below_blocks)
         rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows]))  # mujoco.batch wants sorted ids
         if rows.size:

@@ -27,7 +27,6 @@ import numpy as np
 from hme.agent.semantic_graph import cap_path
 from hme.agent.stability import reached_stably
 from hme.fetch.social import EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
-from hme.fetch.starts import BELOW, HELD, STACK
 from hme.semantics.configuration import pack_configurations, unpack_configurations
 
 if TYPE_CHECKING:
@@ -388,17 +387,9 @@ class EpisodeRunner:
     def _arrange_starts(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         """Draw the start type of each just-reset world of ``rows`` and arrange its blocks accordingly."""
         assert self.starts is not None
-        draw = self.starts.draw(self.env.blocks_clear_of_gripper(rows), self.env.blocks_under_gripper(rows))
-        held, stack, below = draw.kinds == HELD, draw.kinds == STACK, draw.kinds == BELOW
+        draw, obs = self.starts.start(self.env, rows)
         self.start_kind[rows] = draw.kinds
-        return self.env.arrange_starts(
-            rows[held],
-            draw.held_blocks[held],
-            rows[stack],
-            draw.orders[stack],
-            rows[below],
-            draw.below_blocks[below],
-        )
+        return obs
 
     @staticmethod
     def _social_transitions(

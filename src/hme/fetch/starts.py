@@ -27,10 +27,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, TypedDict
+from typing import TYPE_CHECKING, Any, Literal, TypedDict
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+if TYPE_CHECKING:
+    from hme.envs.fetch_manipulate import ObsDict
+    from hme.envs.vector import FetchManipulateVectorEnv
 
 COPLANAR, HELD, STACK, BELOW = 0, 1, 2, 3
 START_NAMES: dict[int, str] = {COPLANAR: "coplanar", HELD: "held", STACK: "stack", BELOW: "below"}
@@ -183,6 +187,21 @@ class StartSampler:
         self.lowered += int(lowered.sum())
         self.crowded += int(crowded.sum())
         return StartDraw(kinds, held_blocks, below_blocks, orders)
+
+    def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
+        """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
+        draw and the observation."""
+        draw = self.draw(env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows))
+        held, stack, below = draw.kinds == HELD, draw.kinds == STACK, draw.kinds == BELOW
+        obs = env.arrange_starts(
+            rows[held],
+            draw.held_blocks[held],
+            rows[stack],
+            draw.orders[stack],
+            rows[below],
+            draw.below_blocks[below],
+        )
+        return draw, obs
 
     def metrics(self) -> dict[str, float]:
         """``starts/<type>``: training starts of each type so far (``starts/lowered``: taller stacks built
