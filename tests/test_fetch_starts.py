@@ -1,5 +1,5 @@
-"""Training start distribution (held block, pre-built stack, block below the gripper), its options and the
-lifting diagnostics.
+"""Training start distribution (held block, pre-built stack, block below the gripper, block between the open
+fingers), its options and the lifting diagnostics.
 
 Real MuJoCo worlds: starts are checked for physical consistency (no interpenetration, a held block stays in
 the closed grip, a stack stands), the geometric grasp test against MuJoCo's finger contacts, and the
@@ -24,7 +24,7 @@ from hme.envs.scripted import run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import block_positions, held_blocks, lifted, tilted
 from hme.fetch.discoveries import read_discoveries
-from hme.fetch.starts import BELOW, COPLANAR, HELD, STACK, StartSampler, StartsConfig
+from hme.fetch.starts import BELOW, COPLANAR, GRASP, HELD, STACK, StartSampler, StartsConfig
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 
@@ -154,12 +154,67 @@ def test_a_below_start_moves_the_block_already_under_the_gripper_and_skips_crowd
         env.arrange_starts(*([np.zeros(0, dtype=np.int64)] * 3), np.zeros((0, 2), np.int64), [0], [0])
 
 
+@pytest.mark.parametrize("n_blocks", [2, 3, 5])
+def test_grasp_starts_put_a_block_between_the_open_fingers_one_closing_from_a_grasp(n_blocks: int) -> None:
+    env, draw, obs, sampler = _arranged(n_blocks, 24, StartsConfig(grasp=1.0))
+    grasp = draw.kinds == GRASP
+    crowded = sampler.metrics()["starts/crowded"]
+    # two blocks in the footprint (about 0.13 x 0.18 m of the 0.3 x 0.3 m start square): measured 3-25 %
+    assert grasp.sum() + crowded == 24 and grasp.sum() >= 12 and (draw.kinds[~grasp] == COPLANAR).all()
+    rows = np.flatnonzero(grasp)
+    block = draw.below_blocks[rows]
+    first = obs["observation"]
+    positions = block_positions(first, n_blocks)[rows, block]
+    assert np.abs(positions[:, :2] - first[rows, :2]).max() < 1e-6  # centred between the fingers
+    assert np.abs(positions[:, 2] - first[rows, 2]).max() < 1e-3  # the grip site at the block's centre
+    assert first[rows, 3:5].min() > 0.049  # fingers fully open
+    assert (obs["achieved_goal"][rows, env.layout.on_table_index(0) + block] == 1).all()
+    assert _deepest_penetration(env) > -1e-3 and not held_blocks(first, n_blocks).any()
+    still = np.zeros((env.num_envs, 4))
+    for _ in range(10):
+        obs, *_ = env.step(still)
+    resting = block_positions(obs["observation"], n_blocks)[rows, block]
+    assert np.abs(resting - positions).max() < 1e-3 and _deepest_penetration(env) > -1e-3
+    assert obs["observation"][rows, 3:5].min() > 0.049  # still open: nothing holds the block yet
+    # close, raise: a grasp and a lift in 7 steps
+    script = [[0.0, 0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0, -1.0]] * 4
+    trajectory = [obs["observation"]]
+    for action in script:
+        obs, *_ = env.step(np.tile(action, (env.num_envs, 1)))
+        trajectory.append(obs["observation"])
+    assert lifted(np.stack(trajectory, axis=1)[rows], n_blocks).all()
+    assert held_blocks(obs["observation"], n_blocks)[rows, block].all()
+
+
+def test_a_grasp_start_moves_the_block_already_between_the_fingers_and_skips_crowded_worlds() -> None:
+    sampler = StartSampler(StartsConfig(grasp=1.0), 3, np.random.default_rng(0))
+    in_fingers = np.array([[False, False, False], [False, False, True], [True, True, False]])
+    under = np.zeros((3, 3), dtype=bool)  # what a below start would look at does not count here
+    draw = sampler.draw(np.ones((3, 3), dtype=bool), under, in_fingers)
+    assert draw.kinds.tolist() == [GRASP, GRASP, COPLANAR] and draw.below_blocks.tolist()[1:] == [2, -1]
+    assert sampler.metrics()["starts/crowded"] == 1 and sampler.metrics()["starts/grasp"] == 2
+    env = FetchManipulateVectorEnv(1, n_blocks=2, num_threads=1)
+    env.reset(seed=0)
+    world, ids = env._world, env._ids
+    # beside the open fingers (y) but not within a block's spacing of the grip site: refused all the same
+    world.qpos[0, ids.block_qpos[1, :2]] = world.site_xpos[0, ids.grip_site, :2] + [0.0, 0.08]
+    empty = np.zeros(0, dtype=np.int64)
+    with pytest.raises(ValueError, match=r"worlds \[0\] have another block in the open fingers' footprint"):
+        env.arrange_starts(empty, empty, empty, np.zeros((0, 2), np.int64), grasp_rows=[0], grasp_blocks=[0])
+    with pytest.raises(ValueError, match=r"grasp_rows \[0\] need grasp_blocks"):
+        env.arrange_starts(empty, empty, empty, np.zeros((0, 2), np.int64), grasp_rows=[0])
+    # just outside the footprint, the lowered open fingers do not touch it
+    world.qpos[0, ids.block_qpos[1, :2]] = world.site_xpos[0, ids.grip_site, :2] + [0.0, 0.093]
+    env.arrange_starts(empty, empty, empty, np.zeros((0, 2), np.int64), grasp_rows=[0], grasp_blocks=[0])
+    assert _deepest_penetration(env) > -1e-3
+
+
 def test_the_start_types_follow_their_probabilities_and_draw_a_fixed_amount() -> None:
-    config = StartsConfig(held=0.3, stack=0.2, below=0.1)
+    config = StartsConfig(held=0.3, stack=0.2, below=0.1, grasp=0.15)
     sampler = StartSampler(config, 3, np.random.default_rng(5))
     kinds = sampler.draw(np.ones((4000, 3), dtype=bool)).kinds
-    shares = np.bincount(kinds, minlength=4) / kinds.size
-    assert np.allclose(shares, [0.4, 0.3, 0.2, 0.1], atol=0.03)  # +-4 sd of 4000 draws
+    shares = np.bincount(kinds, minlength=5) / kinds.size
+    assert np.allclose(shares, [0.25, 0.3, 0.2, 0.1, 0.15], atol=0.03)  # +-4 sd of 4000 draws
     one = StartSampler(config, 3, np.random.default_rng(5))
     other = StartSampler(StartsConfig(held=0.9, stack=0.1), 3, np.random.default_rng(5))
     one.draw(np.ones((7, 3), dtype=bool))
@@ -176,8 +231,19 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
 @pytest.mark.parametrize(
     ("option", "message"),
     [
-        (["trainer.starts.held=0.7", "trainer.starts.stack=0.5"], r"0\.7 \+ 0\.5 \+ 0\.0 = 1\.2 exceeds 1"),
-        (["trainer.starts.held=0.5", "trainer.starts.below=0.6"], r"0\.5 \+ 0\.0 \+ 0\.6 = 1\.1 exceeds 1"),
+        (
+            ["trainer.starts.held=0.7", "trainer.starts.stack=0.5"],
+            r"0\.7 \+ 0\.5 \+ 0\.0 \+ 0\.0 = 1\.2 exceeds",
+        ),
+        (
+            ["trainer.starts.held=0.5", "trainer.starts.below=0.6"],
+            r"0\.5 \+ 0\.0 \+ 0\.6 \+ 0\.0 = 1\.1 exceeds",
+        ),
+        (
+            ["trainer.starts.below=0.5", "trainer.starts.grasp=0.6"],
+            r"starts\.grasp = 0\.0 \+ 0\.0 \+ 0\.5 \+ 0\.6",
+        ),
+        (["trainer.starts.grasp=1.5"], r"grasp"),
         (["trainer.starts.below=2"], r"below"),
         (["trainer.starts.held=-0.1"], r"held"),
         (["trainer.starts.stack=1.5"], r"stack"),
@@ -231,13 +297,21 @@ def test_a_block_tilted_on_the_table_counts_as_a_flip_and_a_flat_one_does_not() 
 
 def _starts_config(epochs: int, *extra: str):
     starts = (
-        "trainer.starts.held=0.4",
-        "trainer.starts.stack=0.3",
+        "trainer.starts.held=0.3",
+        "trainer.starts.stack=0.2",
         "trainer.starts.below=0.2",
+        "trainer.starts.grasp=0.2",
         "trainer.her.strategy=future",
         "trainer.replay.stratified=true",
     )
     return resolve("individual", "tiny", [*SMALL_FETCH, *starts, *extra], seed=2, epochs=epochs)
+
+
+ONLY_HELD = tuple(
+    f"trainer.starts.{kind}={share}"
+    for kind, share in (("held", 1.0), ("stack", 0), ("below", 0), ("grasp", 0))
+)
+"""Overrides of :func:`_starts_config` that make every training start a held one."""
 
 
 def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) -> None:
@@ -248,9 +322,9 @@ def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) 
     assert (split / "discoveries.csv").read_text() == (whole.paths.root / "discoveries.csv").read_text()
     last = rows[-1]
     assert last["starts/held"] > 0 and last["starts/stack"] > 0 and last["starts/coplanar"] > 0
-    assert last["starts/below"] > 0 and "starts/crowded" in last
+    assert last["starts/below"] > 0 and last["starts/grasp"] > 0 and "starts/crowded" in last
     ended = {
-        name: sum(last[f"ended/{start}/{name}"] for start in ("coplanar", "held", "stack", "below"))
+        name: sum(last[f"ended/{start}/{name}"] for start in ("coplanar", "held", "stack", "below", "grasp"))
         for name in ("C1", "S2", "other")
     }
     assert ended == {name: last[f"ended/{name}"] for name in ended}
@@ -258,39 +332,32 @@ def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) 
         "lift_rate/held",
         "lift_rate/coplanar",
         "lift_rate/below",
+        "lift_rate/grasp",
         "tilt_rate/stack",
         "train_rollouts/held/S2",
     )
     for column in columns:
         assert column in last
     starts = {d.start for d in read_discoveries(whole.paths.root)}
-    assert starts <= {"coplanar", "held", "stack", "below"} and starts - {"coplanar"}
+    assert starts <= {"coplanar", "held", "stack", "below", "grasp"} and starts - {"coplanar"}
 
 
 def test_evaluation_starts_coplanar_whatever_the_training_starts(tmp_path: Path) -> None:
     """Epoch 0 (evaluation before training) is the same with and without non-coplanar training starts."""
     plain = run(resolve("individual", "tiny", SMALL_FETCH, seed=2, epochs=0), tmp_path / "a", progress=False)
-    held = run(
-        _starts_config(0, "trainer.starts.held=1.0", "trainer.starts.stack=0", "trainer.starts.below=0"),
-        tmp_path / "b",
-        progress=False,
-    )
+    held = run(_starts_config(0, *ONLY_HELD), tmp_path / "b", progress=False)
     a, b = read_metrics(plain.paths.metrics), read_metrics(held.paths.metrics)
     assert comparable_rows(a) == comparable_rows(b) and a[0]["epoch"] == 0
 
 
 def test_coplanar_only_goal_memory_ignores_what_other_starts_reach(tmp_path: Path) -> None:
-    options = (
-        "trainer.starts.held=1.0",
-        "trainer.starts.stack=0",
-        "trainer.starts.below=0",
-        "trainer.starts.goals_from=coplanar",
+    result = run(
+        _starts_config(1, *ONLY_HELD, "trainer.starts.goals_from=coplanar"), tmp_path / "run", progress=False
     )
-    result = run(_starts_config(1, *options), tmp_path / "run", progress=False)
     last = read_metrics(result.paths.metrics)[-1]
     assert last["starts/held"] > 0 and last["starts/coplanar"] == 0
     assert last["known_goals"] == 0 and read_discoveries(result.paths.root) == []
-    every = run(_starts_config(1, *options[:3]), tmp_path / "every", progress=False)
+    every = run(_starts_config(1, *ONLY_HELD), tmp_path / "every", progress=False)
     assert read_metrics(every.paths.metrics)[-1]["known_goals"] > 0
     assert {d.start for d in read_discoveries(every.paths.root)} == {"held"}
 
@@ -315,7 +382,7 @@ def test_a_start_state_saved_before_below_starts_existed_still_loads() -> None:
     sampler = StartSampler(StartsConfig(held=0.5), 2, np.random.default_rng(0))
     old = {"rng": np.random.default_rng(3).bit_generator.state, "counts": np.array([4, 5, 0]), "lowered": 0}
     sampler.load_state_dict(old)
-    assert sampler.counts.tolist() == [4, 5, 0, 0] and sampler.crowded == 0
+    assert sampler.counts.tolist() == [4, 5, 0, 0, 0] and sampler.crowded == 0
     assert sampler.metrics() == {
         "starts/coplanar": 4,
         "starts/held": 5,

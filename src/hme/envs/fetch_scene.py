@@ -59,6 +59,10 @@ GRIPPER_ROTATION = np.array([1.0, 0.0, 1.0, 0.0])
 """The fixed end-effector rotation of the authors' code (a quaternion, also used as a delta)."""
 SETUP_STEPS = 10
 """Env steps of 20 substeps run during setup to bring the gripper above the table."""
+OPEN_FINGER_QPOS = 0.05
+"""Finger joint position of a fully open gripper (the joints' upper limit): 10 cm between the fingers."""
+LOWERING_STEPS = 20
+"""Env steps of 20 substeps that bring the gripper from its initial pose down to a block's height."""
 
 UNLIMITED_JOINTS = (
     "robot0:torso_lift_joint",
@@ -273,6 +277,9 @@ class CompiledScene:
     """Full ``mjSTATE_INTEGRATION`` vector after setup; every reset starts from it."""
     initial_grip_pos: np.ndarray
     """Grip site position after setup (~(1.342, 0.749, 0.535)); blocks start around its xy."""
+    lowered_state: np.ndarray
+    """The state after setup with the gripper then lowered at the same xy to a resting block's centre
+    height, fingers fully open (a grasp start's robot, :func:`_lower`)."""
 
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -292,14 +299,34 @@ def _settle(model: mujoco.MjModel, ids: SceneIds) -> tuple[np.ndarray, np.ndarra
     return state, data.site_xpos[ids.grip_site].copy()
 
 
+def _lower(model: mujoco.MjModel, ids: SceneIds, initial_state: np.ndarray) -> np.ndarray:
+    """From the state after setup, lower the grip site straight down to ``BLOCK_REST_Z`` with the fingers
+    opening, and let it settle; returns that integration state (the blocks stay where the model puts
+    them, far from the gripper; a grasp start replaces them)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_setState(model, data, initial_state, STATE_SPEC)
+    mujoco.mj_forward(model, data)
+    target = data.site_xpos[ids.grip_site].copy()
+    target[2] = BLOCK_REST_Z
+    data.mocap_pos[ids.mocap] += target - data.site_xpos[ids.grip_site]
+    data.ctrl[:] = OPEN_FINGER_QPOS
+    mujoco.mj_step(model, data, nstep=LOWERING_STEPS * N_SUBSTEPS)
+    state = np.empty(mujoco.mj_stateSize(model, STATE_SPEC))
+    mujoco.mj_getState(model, data, state, STATE_SPEC)
+    return state
+
+
 @cache
 def _compiled(n_blocks: int) -> CompiledScene:
     model = build_spec(n_blocks).compile()
     ids = scene_ids(model, n_blocks)
     state, grip = _settle(model, ids)
-    state.setflags(write=False)
-    grip.setflags(write=False)
-    return CompiledScene(model=model, ids=ids, initial_state=state, initial_grip_pos=grip)
+    lowered = _lower(model, ids, state)
+    for array in (state, grip, lowered):
+        array.setflags(write=False)
+    return CompiledScene(
+        model=model, ids=ids, initial_state=state, initial_grip_pos=grip, lowered_state=lowered
+    )
 
 
 def compile_scene(n_blocks: int) -> CompiledScene:
@@ -314,4 +341,5 @@ def compile_scene(n_blocks: int) -> CompiledScene:
         ids=shared.ids,
         initial_state=shared.initial_state,
         initial_grip_pos=shared.initial_grip_pos,
+        lowered_state=shared.lowered_state,
     )

@@ -1,5 +1,5 @@
 """Non-coplanar start states of Fetch Manipulate: a block held in the closed gripper, a pre-built stack, a
-block right below the gripper.
+block right below the gripper, a block between the open fingers of the lowered gripper.
 
 These arrange worlds that were just reset (blocks resting flat at their sampled positions, the gripper at
 its initial pose) and draw no random numbers: the caller says which block is held and which blocks form a
@@ -14,7 +14,12 @@ keeps them:
 * **below**: the block rests flat on the table with its centre right below the grip site, at rest, the
   fingers as reset (closed: a grasp is then one opening, a descent of about 11 cm and a closing). No other
   block may lie within ``MIN_BLOCK_SPACING`` of that spot (:func:`blocks_under_grip`), which the caller
-  checks.
+  checks;
+* **grasp**: the robot is the scene's ``lowered_state`` (the gripper lowered straight down from its initial
+  pose until the grip site is at a resting block's centre height, fingers fully open) and the block rests
+  flat on the table centred between the fingers, at rest: closing the fingers grasps it. No other block may
+  lie in the open fingers' footprint (:func:`blocks_in_open_fingers`), which the caller checks; the
+  environment swaps the robot's state in (:meth:`hme.envs.vector.FetchManipulateVectorEnv.arrange_starts`).
 
 A stack of three or more blocks reaches the height of the fingers, so its base should be away from the
 gripper (:func:`stack_base_clear`); taking it is the caller's choice.
@@ -34,6 +39,10 @@ STACK_SPACING = 2.0 * BLOCK_HALF_SIZE
 GRIPPER_CLEARANCE_XY = 0.10
 """Horizontal distance from the grip site beyond which a stack of three to five blocks clears the gripper
 (measured: 5.5 cm for three, 9.5 cm for four or five, the worst direction of 16)."""
+OPEN_FINGERS_FOOTPRINT = np.array([0.066, 0.092])
+"""Half-extents (m, world x and y) of the region around the grip site where a resting block's centre
+puts it in contact with the fully open, lowered fingers: each finger pad spans 3.85 cm either side of the
+grip site in x and 5.1-6.5 cm from it in y, plus a block's half side and 2 mm."""
 
 
 def _one_block_per_world(
@@ -84,13 +93,38 @@ def stack_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, order: np.
 def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
     """Put block ``blocks[i]`` of world ``rows[i]`` on the table right below that world's grip site."""
     rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks below the gripper")
-    others = blocks_under_grip(world, ids, rows)
+    _refuse_others(
+        blocks_under_grip(world, ids, rows),
+        rows,
+        blocks,
+        f"within {MIN_BLOCK_SPACING:.4f} m of the grip site's table position",
+    )
+    _centre_under_grip(world, ids, rows, blocks)
+
+
+def place_between_fingers(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
+    """Put block ``blocks[i]`` of world ``rows[i]`` on the table centred between that world's open fingers
+    (the gripper already lowered: the robot of ``lowered_state``)."""
+    rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks between the fingers")
+    _refuse_others(
+        blocks_in_open_fingers(world, ids, rows),
+        rows,
+        blocks,
+        f"in the open fingers' footprint (+-{OPEN_FINGERS_FOOTPRINT.tolist()} m around the grip site)",
+    )
+    _centre_under_grip(world, ids, rows, blocks)
+
+
+def _refuse_others(near: np.ndarray, rows: np.ndarray, blocks: np.ndarray, where: str) -> None:
+    """A ValueError naming the worlds where a block other than ``blocks[i]`` is ``near`` ((n, N) bool)."""
+    others = near.copy()
     others[np.arange(rows.size), blocks] = False
     if others.any():
-        raise ValueError(
-            f"worlds {rows[others.any(axis=1)].tolist()} have another block within {MIN_BLOCK_SPACING:.4f} m "
-            "of the grip site's table position"
-        )
+        raise ValueError(f"worlds {rows[others.any(axis=1)].tolist()} have another block {where}")
+
+
+def _centre_under_grip(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
+    """Block ``blocks[i]`` of world ``rows[i]`` resting flat on the table at its grip site's xy, at rest."""
     qpos = ids.block_qpos[blocks]
     world.qpos[rows[:, None], qpos[:, :2]] = world.site_xpos[rows, ids.grip_site][:, :2]
     world.qpos[rows, qpos[:, 2]] = BLOCK_REST_Z
@@ -98,11 +132,17 @@ def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.
     world.qvel[rows[:, None], ids.block_dof[blocks]] = 0.0
 
 
-def _distances_from_grip_xy(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
-    """(n, N) horizontal distance of each block of worlds ``rows`` from that world's grip site."""
+def _offsets_from_grip_xy(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N, 2) horizontal offset of each block of worlds ``rows`` from that world's grip site."""
     grip = world.site_xpos[rows, ids.grip_site][:, None, :2]
     xy = world.qpos[np.asarray(rows)[:, None, None], ids.block_qpos[None, :, :2]]
-    result: np.ndarray = np.linalg.norm(xy - grip, axis=-1)
+    result: np.ndarray = xy - grip
+    return result
+
+
+def _distances_from_grip_xy(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N) horizontal distance of each block of worlds ``rows`` from that world's grip site."""
+    result: np.ndarray = np.linalg.norm(_offsets_from_grip_xy(world, ids, rows), axis=-1)
     return result
 
 
@@ -110,6 +150,14 @@ def blocks_under_grip(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np
     """(n, N) whether each block of worlds ``rows`` lies (horizontally) within ``MIN_BLOCK_SPACING`` of the
     grip site, where a block put below the gripper would touch it."""
     result: np.ndarray = _distances_from_grip_xy(world, ids, rows) < MIN_BLOCK_SPACING
+    return result
+
+
+def blocks_in_open_fingers(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N) whether each block of worlds ``rows`` lies in the footprint of the open fingers lowered at
+    the grip site's xy (:data:`OPEN_FINGERS_FOOTPRINT`), where it would touch them."""
+    offsets = np.abs(_offsets_from_grip_xy(world, ids, rows))
+    result: np.ndarray = (offsets < OPEN_FINGERS_FOOTPRINT).all(axis=-1)
     return result
 
 
@@ -123,10 +171,13 @@ def stack_base_clear(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.
 __all__ = [
     "GRIPPER_CLEARANCE_XY",
     "HELD_FINGER_QPOS",
+    "OPEN_FINGERS_FOOTPRINT",
     "STACK_SPACING",
+    "blocks_in_open_fingers",
     "blocks_under_grip",
     "hold_blocks",
     "place_below",
+    "place_between_fingers",
     "stack_base_clear",
     "stack_blocks",
 ]

@@ -108,6 +108,7 @@ class FetchManipulateVectorEnv(VectorEnv):
         self.initial_gripper_xpos = scene.initial_grip_pos
         self._ids = scene.ids
         self._initial_state = scene.initial_state
+        self._lowered_state = scene.lowered_state
         self._world = core.WorldArrays.of_batch(self.batch)
 
         self.single_observation_space = observation_space(self.n_blocks)
@@ -220,23 +221,29 @@ class FetchManipulateVectorEnv(VectorEnv):
         stack_orders: np.ndarray,
         below_rows: np.ndarray | None = None,
         below_blocks: np.ndarray | None = None,
+        grasp_rows: np.ndarray | None = None,
+        grasp_blocks: np.ndarray | None = None,
     ) -> ObsDict:
         """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
         ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
         the blocks of ``stack_orders[i]`` (base first, -1 padding), world ``below_rows[i]`` has block
-        ``below_blocks[i]`` right below its gripper; returns the observation."""
+        ``below_blocks[i]`` right below its gripper, world ``grasp_rows[i]`` has its gripper lowered around
+        block ``grasp_blocks[i]`` with the fingers open; returns the observation."""
         held_rows = np.asarray(held_rows, dtype=np.int64)
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
-        below_rows = np.zeros(0, dtype=np.int64) if below_rows is None else np.asarray(below_rows, np.int64)
+        below_rows, below_blocks = self._rows_with_blocks(below_rows, below_blocks, "below")
+        grasp_rows, grasp_blocks = self._rows_with_blocks(grasp_rows, grasp_blocks, "grasp")
         if held_rows.size:
             fetch_starts.hold_blocks(self._world, self._ids, held_rows, held_blocks)
         if stack_rows.size:
             fetch_starts.stack_blocks(self._world, self._ids, stack_rows, stack_orders)
         if below_rows.size:
-            if below_blocks is None:
-                raise ValueError(f"below_rows {below_rows.tolist()} need below_blocks (one block per world)")
             fetch_starts.place_below(self._world, self._ids, below_rows, below_blocks)
-        rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows]))  # mujoco.batch wants sorted ids
+        if grasp_rows.size:
+            self._lower_gripper(grasp_rows)
+            fetch_starts.place_between_fingers(self._world, self._ids, grasp_rows, grasp_blocks)
+        # sorted, as mujoco.batch wants
+        rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows, grasp_rows]))
         if rows.size:
             self.batch.forward(rows)
         return self._observation()
@@ -249,6 +256,10 @@ class FetchManipulateVectorEnv(VectorEnv):
         """(n, N) whether each block of worlds ``rows`` lies where a block put below the gripper would be."""
         return fetch_starts.blocks_under_grip(self._world, self._ids, np.asarray(rows, dtype=np.int64))
 
+    def blocks_in_open_fingers(self, rows: np.ndarray) -> np.ndarray:
+        """(n, N) whether each block of worlds ``rows`` lies where the lowered open fingers would touch it."""
+        return fetch_starts.blocks_in_open_fingers(self._world, self._ids, np.asarray(rows, dtype=np.int64))
+
     @property
     def goals(self) -> np.ndarray:
         """A copy of the current goals, ``(K, D)``."""
@@ -260,6 +271,27 @@ class FetchManipulateVectorEnv(VectorEnv):
         return self._elapsed.copy()
 
     # internals ----------------------------------------------------------------------------------
+
+    @staticmethod
+    def _rows_with_blocks(
+        rows: np.ndarray | None, blocks: np.ndarray | None, start: str
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``rows`` and ``blocks`` as int64 arrays (empty for None); rows without blocks are a ValueError."""
+        rows = np.zeros(0, dtype=np.int64) if rows is None else np.asarray(rows, dtype=np.int64)
+        if blocks is None:
+            if rows.size:
+                raise ValueError(f"{start}_rows {rows.tolist()} need {start}_blocks (one block per world)")
+            blocks = np.zeros(0, dtype=np.int64)
+        return rows, np.asarray(blocks, dtype=np.int64)
+
+    def _lower_gripper(self, rows: np.ndarray) -> None:
+        """Give worlds ``rows`` (sorted) the scene's lowered robot, keeping their blocks' poses."""
+        block_qpos = self._ids.block_qpos.reshape(-1)
+        kept = self._world.qpos[rows[:, None], block_qpos[None]].copy()
+        self.batch.state[rows] = self._lowered_state
+        self._world.qpos[rows[:, None], block_qpos[None]] = kept
+        self._world.qvel[rows[:, None], self._ids.block_dof.reshape(-1)[None]] = 0.0
+        self.batch.forward(rows)  # the grip site where the lowered robot puts it
 
     def _mask(self, mask: object, name: str) -> np.ndarray:
         if mask is None:

@@ -1,4 +1,5 @@
-"""The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked, below.
+"""The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked, below,
+grasp.
 
 The paper starts every episode with the blocks resting apart on the table (*coplanar*). A stack is then
 reachable only by grasping and lifting a block first, which a 2-core budget almost never finds by chance
@@ -16,11 +17,16 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   first be reached, and held ones, where it is already grasped). A block already within
   ``MIN_BLOCK_SPACING`` of the grip site's table position is the one moved there; when two are, the world
   starts coplanar and is counted in ``starts/crowded``;
-* coplanar otherwise (``1 - held - stack - below``).
+* ``grasp``: probability that the gripper starts lowered to the table with its fingers open around one block
+  (uniform), so that closing them grasps it (the step between a below start and a held one). A block
+  already in the open fingers' footprint is the one moved between them; when two are, the world starts
+  coplanar (``starts/crowded``);
+* coplanar otherwise (``1 - held - stack - below - grasp``).
 
-Evaluation always starts coplanar. With ``held = stack = below = 0`` (the default) nothing is drawn, so
-every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a non-coplanar
-start become known goals (and stepping stones the partner sees) or only those of coplanar starts.
+Evaluation always starts coplanar. With ``held = stack = below = grasp = 0`` (the default) nothing is
+drawn, so every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a
+non-coplanar start become known goals (and stepping stones the partner sees) or only those of coplanar
+starts.
 """
 
 from __future__ import annotations
@@ -36,8 +42,14 @@ if TYPE_CHECKING:
     from hme.envs.fetch_manipulate import ObsDict
     from hme.envs.vector import FetchManipulateVectorEnv
 
-COPLANAR, HELD, STACK, BELOW = 0, 1, 2, 3
-START_NAMES: dict[int, str] = {COPLANAR: "coplanar", HELD: "held", STACK: "stack", BELOW: "below"}
+COPLANAR, HELD, STACK, BELOW, GRASP = 0, 1, 2, 3, 4
+START_NAMES: dict[int, str] = {
+    COPLANAR: "coplanar",
+    HELD: "held",
+    STACK: "stack",
+    BELOW: "below",
+    GRASP: "grasp",
+}
 """Start type ids (int8 in the runner and the rollout batches) and their names in metrics and files."""
 
 
@@ -53,6 +65,12 @@ class StartsConfig(BaseModel):
     below: float = Field(
         0.0, ge=0.0, le=1.0, description="Probability of a start with one block right below the gripper."
     )
+    grasp: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Probability of a start with the gripper lowered, fingers open, around one block.",
+    )
     stack_of_two: float = Field(
         0.7, ge=0.0, le=1.0, description="Share of stacks of two among pre-built stacks (DECSTR: 0.7)."
     )
@@ -67,23 +85,24 @@ class StartsConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_probabilities(self) -> StartsConfig:
-        total = self.held + self.stack + self.below
+        total = self.held + self.stack + self.below + self.grasp
         if total > 1.0 + 1e-12:
             raise ValueError(
-                f"starts.held + starts.stack + starts.below = {self.held} + {self.stack} + {self.below} = "
-                f"{total} exceeds 1 (the start types exclude each other; coplanar takes the rest)"
+                f"starts.held + starts.stack + starts.below + starts.grasp = {self.held} + {self.stack} + "
+                f"{self.below} + {self.grasp} = {total} exceeds 1 (the start types exclude each other; "
+                "coplanar takes the rest)"
             )
         return self
 
     @property
     def enabled(self) -> bool:
         """Whether any training start is not coplanar (only then is the start RNG drawn from)."""
-        return self.held > 0.0 or self.stack > 0.0 or self.below > 0.0
+        return self.held > 0.0 or self.stack > 0.0 or self.below > 0.0 or self.grasp > 0.0
 
     def shares(self) -> dict[int, float]:
         """The probability of each start type (coplanar takes the rest)."""
-        rest = 1.0 - self.held - self.stack - self.below
-        return {COPLANAR: rest, HELD: self.held, STACK: self.stack, BELOW: self.below}
+        rest = 1.0 - self.held - self.stack - self.below - self.grasp
+        return {COPLANAR: rest, HELD: self.held, STACK: self.stack, BELOW: self.below, GRASP: self.grasp}
 
     def height_limit(self, n_blocks: int) -> int:
         """The tallest stack built with ``n_blocks`` blocks."""
@@ -117,7 +136,8 @@ class StartDraw:
     held_blocks: np.ndarray
     """(n,) the block each held start holds (-1 elsewhere)."""
     below_blocks: np.ndarray
-    """(n,) the block each below start puts under the gripper (-1 elsewhere)."""
+    """(n,) the block each below start puts under the gripper, or each grasp start between the fingers (-1
+    elsewhere)."""
     orders: np.ndarray
     """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
 
@@ -139,33 +159,38 @@ class StartSampler:
         self.lowered = 0
         """Taller stacks built two high because no block was clear of the gripper."""
         self.crowded = 0
-        """Below starts made coplanar because two blocks lay under the gripper."""
+        """Below and grasp starts made coplanar because two blocks lay where the moved one would go."""
 
-    def draw(self, clear: np.ndarray, under: np.ndarray | None = None) -> StartDraw:
+    def draw(
+        self, clear: np.ndarray, under: np.ndarray | None = None, in_fingers: np.ndarray | None = None
+    ) -> StartDraw:
         """Start types for the worlds whose blocks' clearance from the gripper is ``clear`` ((n, N) bool,
-        :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`) and whose blocks lying
-        under the grip site are ``under`` ((n, N) bool, ``blocks_under_gripper``; None: none is)."""
+        :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`), whose blocks lying
+        under the grip site are ``under`` ((n, N) bool, ``blocks_under_gripper``; None: none is) and whose
+        blocks in the open fingers' footprint are ``in_fingers`` (``blocks_in_open_fingers``; None: none)."""
         n: int
         blocks: int
         n, blocks = clear.shape
-        under = np.zeros((n, blocks), dtype=bool) if under is None else np.asarray(under, dtype=bool)
-        if under.shape != clear.shape:
-            raise ValueError(f"under must have the shape of clear {clear.shape}, got {under.shape}")
+        under = self._mask(under, clear.shape, "under")
+        in_fingers = self._mask(in_fingers, clear.shape, "in_fingers")
         c = self.config
         u = self.rng.random(n)
         held_keys = self.rng.random((n, blocks))
         height_u = self.rng.random(n)
         order_keys = self.rng.random((n, blocks))
         kinds = np.full(n, COPLANAR, dtype=np.int8)
+        kinds[u < c.held + c.stack + c.below + c.grasp] = GRASP
         kinds[u < c.held + c.stack + c.below] = BELOW
         kinds[u < c.held + c.stack] = STACK
         kinds[u < c.held] = HELD
         held_blocks = np.where(kinds == HELD, held_keys.argmax(axis=1), -1)
-        # a below start moves the block already under the gripper if there is one (the same keys)
-        crowded = (kinds == BELOW) & (under.sum(axis=1) > 1)
+        # a below (grasp) start moves the block already under the gripper (between the fingers) if there
+        # is one, else a random one (the same keys); two there: coplanar
+        occupied = np.where((kinds == GRASP)[:, None], in_fingers, under)
+        crowded = ((kinds == BELOW) | (kinds == GRASP)) & (occupied.sum(axis=1) > 1)
         kinds[crowded] = COPLANAR
-        below_keys = np.where(under, 1.0 + held_keys, held_keys)
-        below_blocks = np.where(kinds == BELOW, below_keys.argmax(axis=1), -1)
+        below_keys = np.where(occupied, 1.0 + held_keys, held_keys)
+        below_blocks = np.where((kinds == BELOW) | (kinds == GRASP), below_keys.argmax(axis=1), -1)
         limit = c.height_limit(blocks)
         # two high with probability stack_of_two, else uniform over 3..limit (the rest of the same uniform)
         rescaled = (height_u - c.stack_of_two) / max(1.0 - c.stack_of_two, 1e-12)
@@ -191,27 +216,39 @@ class StartSampler:
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
         """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
         draw and the observation."""
-        draw = self.draw(env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows))
-        held, stack, below = draw.kinds == HELD, draw.kinds == STACK, draw.kinds == BELOW
+        clear, under = env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows)
+        draw = self.draw(clear, under, env.blocks_in_open_fingers(rows))
+        held, stack = draw.kinds == HELD, draw.kinds == STACK
+        below, grasp = draw.kinds == BELOW, draw.kinds == GRASP
         obs = env.arrange_starts(
             rows[held],
             draw.held_blocks[held],
             rows[stack],
             draw.orders[stack],
-            rows[below],
-            draw.below_blocks[below],
+            below_rows=rows[below],
+            below_blocks=draw.below_blocks[below],
+            grasp_rows=rows[grasp],
+            grasp_blocks=draw.below_blocks[grasp],
         )
         return draw, obs
 
+    @staticmethod
+    def _mask(mask: np.ndarray | None, shape: tuple[int, ...], name: str) -> np.ndarray:
+        """``mask`` as a bool array of ``shape`` (all False for None)."""
+        result = np.zeros(shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if result.shape != shape:
+            raise ValueError(f"{name} must have the shape of clear {shape}, got {result.shape}")
+        return result
+
     def metrics(self) -> dict[str, float]:
         """``starts/<type>``: training starts of each type so far (``starts/lowered``: taller stacks built
-        two high; ``starts/below`` and ``starts/crowded``, below starts made coplanar, only where below
-        starts are drawn)."""
-        drawn = self.config.below > 0.0
-        names = {k: v for k, v in START_NAMES.items() if drawn or k != BELOW}
+        two high; ``starts/below``, ``starts/grasp`` and ``starts/crowded``, below or grasp starts made
+        coplanar, only where those starts are drawn)."""
+        drawn = {BELOW: self.config.below > 0.0, GRASP: self.config.grasp > 0.0}
+        names = {k: v for k, v in START_NAMES.items() if drawn.get(k, True)}
         out: dict[str, float] = {f"starts/{name}": int(self.counts[i]) for i, name in names.items()}
         out["starts/lowered"] = self.lowered
-        if drawn:
+        if any(drawn.values()):
             out["starts/crowded"] = self.crowded
         return out
 
@@ -227,9 +264,19 @@ class StartSampler:
         self.rng.bit_generator.state = state["rng"]
         counts = np.array(state["counts"], dtype=np.int64)
         self.counts = np.zeros(len(START_NAMES), dtype=np.int64)
-        self.counts[: counts.size] = counts  # older checkpoints count three start types
+        self.counts[: counts.size] = counts  # older checkpoints count fewer start types
         self.lowered = int(state["lowered"])
         self.crowded = int(state.get("crowded", 0))
 
 
-__all__ = ["BELOW", "COPLANAR", "HELD", "STACK", "START_NAMES", "StartDraw", "StartSampler", "StartsConfig"]
+__all__ = [
+    "BELOW",
+    "COPLANAR",
+    "GRASP",
+    "HELD",
+    "STACK",
+    "START_NAMES",
+    "StartDraw",
+    "StartSampler",
+    "StartsConfig",
+]
