@@ -13,7 +13,9 @@ evaluates directly), from
 * **held** starts (the trainer's: the same reset, then the goal's upper block put in the closed gripper by
   :meth:`FetchManipulateVectorEnv.arrange_starts`), and
 * **below** starts (the trainer's ``trainer.starts.below``: the upper block put on the table right below
-  the gripper; a world where another block lies there stays coplanar, counted in ``crowded``),
+  the gripper; a world where another block lies there stays coplanar, counted in ``crowded``), and
+* **grasp** starts (``trainer.starts.grasp``: the gripper lowered to the table, fingers open, around the
+  upper block; a world with another block in the open fingers' footprint stays coplanar, ``crowded``),
 
 with the deterministic policy (tanh of the mean, as evaluation), the stochastic one (as training) and
 uniformly random actions (a reference that needs no run; computed once per block count and horizon).
@@ -56,7 +58,7 @@ OPEN_WIDTH = 2.0 * BLOCK_HALF_SIZE + 0.005
 KEEP_STEPS = (10, 25)
 """Steps after which held starts report the share still holding (and at the last step)."""
 POLICIES = ("deterministic", "stochastic", "random")
-START_TYPES = ("coplanar", "held", "below")
+START_TYPES = ("coplanar", "held", "below", "grasp")
 
 
 def stack_goals(n_blocks: int) -> tuple[str, np.ndarray]:
@@ -106,19 +108,22 @@ def rollout(
     steps: int,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """One batched rollout of ``env.num_envs`` worlds from ``start`` starts; returns (K, T+1, O)
-    observations, (K, T+1, D) configurations and the number of below starts left coplanar (crowded)."""
+    observations, (K, T+1, D) configurations and the number of below or grasp starts left coplanar
+    (crowded)."""
     k = env.num_envs
     obs, _ = env.reset(seed=seeds, options={"goals": goals})
     none, no_stack = np.zeros(0, dtype=np.int64), np.zeros((0, env.n_blocks), dtype=np.int64)
     crowded = 0
     if start == "held":
         obs = env.arrange_starts(np.arange(k), upper, none, no_stack)
-    elif start == "below":
-        others = env.blocks_under_gripper(np.arange(k))
-        others[np.arange(k), upper] = False
+    elif start in ("below", "grasp"):
+        rows = np.arange(k)
+        others = env.blocks_under_gripper(rows) if start == "below" else env.blocks_in_open_fingers(rows)
+        others[rows, upper] = False
         free = np.flatnonzero(~others.any(axis=1))
         crowded = k - free.size
-        obs = env.arrange_starts(none, none, none, no_stack, free, upper[free])
+        placed = {f"{start}_rows": free, f"{start}_blocks": upper[free]}
+        obs = env.arrange_starts(none, none, none, no_stack, **placed)
     observations = np.empty((k, steps + 1, obs["observation"].shape[1]), dtype=np.float32)
     achieved = np.empty((k, steps + 1, env.layout.dim), dtype=np.int8)
     observations[:, 0], achieved[:, 0] = obs["observation"], obs["achieved_goal"]
@@ -336,8 +341,9 @@ def markdown(report: dict[str, Any]) -> str:
         "the grip site's lowest height above a resting block's centre. "
         "Held starts put the upper block in the closed gripper at the initial grip site (about 0.11 m above "
         "rest, so lift is true at step 0); kept t: held at every step 0..t. Below starts put it on the table "
-        "right below the grip site (fingers closed, as reset); a world with another block there stays "
-        "coplanar (counted below each table).",
+        "right below the grip site (fingers closed, as reset); grasp starts put it between the open fingers "
+        "of the gripper lowered to the table; a world with another block in the way stays coplanar (counted "
+        "below each table).",
         "",
     ]
     for run in report["runs"]:
@@ -359,11 +365,13 @@ def markdown(report: dict[str, Any]) -> str:
             ]
             lines.append(f"| {policy} | {start} | " + " | ".join(cells) + " |")
         crowded = {
-            key: numbers["crowded"] for key, numbers in run["results"].items() if key.endswith("/below")
+            key: numbers["crowded"]
+            for key, numbers in run["results"].items()
+            if key.endswith(("/below", "/grasp"))
         }
         if crowded:
-            counts = ", ".join(f"{key.split('/')[0]} {n}" for key, n in crowded.items())
-            lines += ["", f"Below starts left coplanar (another block under the gripper): {counts}."]
+            counts = ", ".join(f"{key} {n}" for key, n in crowded.items())
+            lines += ["", f"Below and grasp starts left coplanar (another block in the way): {counts}."]
         steps = run["steps"]
         lines += ["", "Held starts, share still holding (held at every step so far):", ""]
         keep = [t for t in (0, *KEEP_STEPS) if t < steps]
