@@ -27,6 +27,8 @@ gripper (:func:`stack_base_clear`); taking it is the caller's choice.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from hme.envs.fetch_core import MIN_BLOCK_SPACING, WorldArrays
@@ -92,39 +94,32 @@ def stack_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, order: np.
 
 def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
     """Put block ``blocks[i]`` of world ``rows[i]`` on the table right below that world's grip site."""
-    rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks below the gripper")
-    _refuse_others(
-        blocks_under_grip(world, ids, rows),
-        rows,
-        blocks,
-        f"within {MIN_BLOCK_SPACING:.4f} m of the grip site's table position",
-    )
-    _centre_under_grip(world, ids, rows, blocks)
+    where = f"within {MIN_BLOCK_SPACING:.4f} m of the grip site's table position"
+    _centre_under_grip(world, ids, rows, blocks, blocks_under_grip, where)
 
 
 def place_between_fingers(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
     """Put block ``blocks[i]`` of world ``rows[i]`` on the table centred between that world's open fingers
     (the gripper already lowered: the robot of ``lowered_state``)."""
-    rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks between the fingers")
-    _refuse_others(
-        blocks_in_open_fingers(world, ids, rows),
-        rows,
-        blocks,
-        f"in the open fingers' footprint (+-{OPEN_FINGERS_FOOTPRINT.tolist()} m around the grip site)",
-    )
-    _centre_under_grip(world, ids, rows, blocks)
+    where = f"in the open fingers' footprint (+-{OPEN_FINGERS_FOOTPRINT.tolist()} m around the grip site)"
+    _centre_under_grip(world, ids, rows, blocks, blocks_in_open_fingers, where)
 
 
-def _refuse_others(near: np.ndarray, rows: np.ndarray, blocks: np.ndarray, where: str) -> None:
-    """A ValueError naming the worlds where a block other than ``blocks[i]`` is ``near`` ((n, N) bool)."""
-    others = near.copy()
+def _centre_under_grip(
+    world: WorldArrays,
+    ids: SceneIds,
+    rows: np.ndarray,
+    blocks: np.ndarray,
+    occupied: Callable[[WorldArrays, SceneIds, np.ndarray], np.ndarray],
+    where: str,
+) -> None:
+    """Block ``blocks[i]`` of world ``rows[i]`` resting flat on the table at its grip site's xy, at rest;
+    a ValueError naming the worlds where ``occupied`` says another block is in the way (``where`` it is)."""
+    rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks put under the grip site")
+    others = occupied(world, ids, rows)
     others[np.arange(rows.size), blocks] = False
     if others.any():
         raise ValueError(f"worlds {rows[others.any(axis=1)].tolist()} have another block {where}")
-
-
-def _centre_under_grip(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
-    """Block ``blocks[i]`` of world ``rows[i]`` resting flat on the table at its grip site's xy, at rest."""
     qpos = ids.block_qpos[blocks]
     world.qpos[rows[:, None], qpos[:, :2]] = world.site_xpos[rows, ids.grip_site][:, :2]
     world.qpos[rows, qpos[:, 2]] = BLOCK_REST_Z
