@@ -111,40 +111,57 @@ def test_stack_starts_stand_and_follow_the_height_shares(n_blocks: int) -> None:
     assert (obs["achieved_goal"] == first).all()  # every stack still stands
 
 
-@pytest.mark.parametrize("n_blocks", [2, 3, 5])
-def test_below_starts_rest_under_the_gripper_one_descent_from_a_grasp(n_blocks: int) -> None:
-    env, draw, obs, sampler = _arranged(n_blocks, 24, StartsConfig(below=1.0))
-    below = draw.kinds == BELOW
+def _centred_start(n_blocks: int, kind: int, config: StartsConfig, least: int):
+    """24 worlds arranged with ``config``: every one of type ``kind`` but the crowded ones (at least
+    ``least``), its block centred under the grip site, resting, touching nothing it should not, held by
+    nothing; returns the env, the first observation, the rows of type ``kind``, their blocks and positions."""
+    env, draw, obs, sampler = _arranged(n_blocks, 24, config)
+    placed = draw.kinds == kind
     crowded = sampler.metrics()["starts/crowded"]
-    assert below.sum() + crowded == 24 and below.sum() >= 18 and (draw.kinds[~below] == COPLANAR).all()
-    rows = np.flatnonzero(below)
-    block = draw.below_blocks[rows]
+    assert placed.sum() + crowded == 24 and placed.sum() >= least and (draw.kinds[~placed] == COPLANAR).all()
+    rows = np.flatnonzero(placed)
+    block = draw.grip_blocks[rows]
     first = obs["observation"]
     positions = block_positions(first, n_blocks)[rows, block]
-    assert np.abs(positions[:, :2] - first[rows, :2]).max() < 1e-6  # centred below the grip site
-    assert np.abs(positions[:, 2] - positions[0, 2]).max() < 1e-6 and positions[0, 2] < first[0, 2] - 0.1
+    assert np.abs(positions[:, :2] - first[rows, :2]).max() < 1e-6  # centred under the grip site
     assert (obs["achieved_goal"][rows, env.layout.on_table_index(0) + block] == 1).all()
     assert _deepest_penetration(env) > -1e-3 and not held_blocks(first, n_blocks).any()
+    return env, first, rows, block, positions
+
+
+def _still_then_lifted_by(env, rows, block, positions, script: list[list[float]]) -> np.ndarray:
+    """10 still steps leave the blocks within 1 mm, touching nothing; then ``script`` (one action for every
+    world per step) lifts and holds each world's block. Returns the observation after the still steps."""
+    n_blocks = env.n_blocks
     still = np.zeros((env.num_envs, 4))
     for _ in range(10):
         obs, *_ = env.step(still)
-    resting = block_positions(obs["observation"], n_blocks)[rows, block]
+    rested = obs["observation"]
+    resting = block_positions(rested, n_blocks)[rows, block]
     assert np.abs(resting - positions).max() < 1e-3 and _deepest_penetration(env) > -1e-3
-    # open while descending, close, raise: a grasp and a lift in 11 steps, with no horizontal move
-    script = [[0.0, 0.0, -1.0, 1.0]] * 3 + [[0.0, 0.0, 0.0, -1.0]] * 4 + [[0.0, 0.0, 1.0, -1.0]] * 4
-    trajectory = [obs["observation"]]
+    trajectory = [rested]
     for action in script:
         obs, *_ = env.step(np.tile(action, (env.num_envs, 1)))
         trajectory.append(obs["observation"])
     assert lifted(np.stack(trajectory, axis=1)[rows], n_blocks).all()
     assert held_blocks(obs["observation"], n_blocks)[rows, block].all()
+    return rested
+
+
+@pytest.mark.parametrize("n_blocks", [2, 3, 5])
+def test_below_starts_rest_under_the_gripper_one_descent_from_a_grasp(n_blocks: int) -> None:
+    env, first, rows, block, positions = _centred_start(n_blocks, BELOW, StartsConfig(below=1.0), 18)
+    assert np.abs(positions[:, 2] - positions[0, 2]).max() < 1e-6 and positions[0, 2] < first[0, 2] - 0.1
+    # open while descending, close, raise: a grasp and a lift in 11 steps, with no horizontal move
+    script = [[0.0, 0.0, -1.0, 1.0]] * 3 + [[0.0, 0.0, 0.0, -1.0]] * 4 + [[0.0, 0.0, 1.0, -1.0]] * 4
+    _still_then_lifted_by(env, rows, block, positions, script)
 
 
 def test_a_below_start_moves_the_block_already_under_the_gripper_and_skips_crowded_worlds() -> None:
     sampler = StartSampler(StartsConfig(below=1.0), 3, np.random.default_rng(0))
     under = np.array([[False, False, False], [False, True, False], [True, False, True]])
     draw = sampler.draw(np.ones((3, 3), dtype=bool), under)
-    assert draw.kinds.tolist() == [BELOW, BELOW, COPLANAR] and draw.below_blocks.tolist()[1:] == [1, -1]
+    assert draw.kinds.tolist() == [BELOW, BELOW, COPLANAR] and draw.grip_blocks.tolist()[1:] == [1, -1]
     assert sampler.metrics()["starts/crowded"] == 1 and sampler.metrics()["starts/coplanar"] == 1
     env = FetchManipulateVectorEnv(1, n_blocks=2, num_threads=1)
     env.reset(seed=0)
@@ -156,34 +173,14 @@ def test_a_below_start_moves_the_block_already_under_the_gripper_and_skips_crowd
 
 @pytest.mark.parametrize("n_blocks", [2, 3, 5])
 def test_grasp_starts_put_a_block_between_the_open_fingers_one_closing_from_a_grasp(n_blocks: int) -> None:
-    env, draw, obs, sampler = _arranged(n_blocks, 24, StartsConfig(grasp=1.0))
-    grasp = draw.kinds == GRASP
-    crowded = sampler.metrics()["starts/crowded"]
     # two blocks in the footprint (about 0.13 x 0.18 m of the 0.3 x 0.3 m start square): measured 3-25 %
-    assert grasp.sum() + crowded == 24 and grasp.sum() >= 12 and (draw.kinds[~grasp] == COPLANAR).all()
-    rows = np.flatnonzero(grasp)
-    block = draw.below_blocks[rows]
-    first = obs["observation"]
-    positions = block_positions(first, n_blocks)[rows, block]
-    assert np.abs(positions[:, :2] - first[rows, :2]).max() < 1e-6  # centred between the fingers
+    env, first, rows, block, positions = _centred_start(n_blocks, GRASP, StartsConfig(grasp=1.0), 12)
     assert np.abs(positions[:, 2] - first[rows, 2]).max() < 1e-3  # the grip site at the block's centre
     assert first[rows, 3:5].min() > 0.049  # fingers fully open
-    assert (obs["achieved_goal"][rows, env.layout.on_table_index(0) + block] == 1).all()
-    assert _deepest_penetration(env) > -1e-3 and not held_blocks(first, n_blocks).any()
-    still = np.zeros((env.num_envs, 4))
-    for _ in range(10):
-        obs, *_ = env.step(still)
-    resting = block_positions(obs["observation"], n_blocks)[rows, block]
-    assert np.abs(resting - positions).max() < 1e-3 and _deepest_penetration(env) > -1e-3
-    assert obs["observation"][rows, 3:5].min() > 0.049  # still open: nothing holds the block yet
     # close, raise: a grasp and a lift in 7 steps
     script = [[0.0, 0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0, -1.0]] * 4
-    trajectory = [obs["observation"]]
-    for action in script:
-        obs, *_ = env.step(np.tile(action, (env.num_envs, 1)))
-        trajectory.append(obs["observation"])
-    assert lifted(np.stack(trajectory, axis=1)[rows], n_blocks).all()
-    assert held_blocks(obs["observation"], n_blocks)[rows, block].all()
+    rested = _still_then_lifted_by(env, rows, block, positions, script)
+    assert rested[rows, 3:5].min() > 0.049  # still open after the still steps: nothing held the block
 
 
 def test_a_grasp_start_moves_the_block_already_between_the_fingers_and_skips_crowded_worlds() -> None:
@@ -191,7 +188,7 @@ def test_a_grasp_start_moves_the_block_already_between_the_fingers_and_skips_cro
     in_fingers = np.array([[False, False, False], [False, False, True], [True, True, False]])
     under = np.zeros((3, 3), dtype=bool)  # what a below start would look at does not count here
     draw = sampler.draw(np.ones((3, 3), dtype=bool), under, in_fingers)
-    assert draw.kinds.tolist() == [GRASP, GRASP, COPLANAR] and draw.below_blocks.tolist()[1:] == [2, -1]
+    assert draw.kinds.tolist() == [GRASP, GRASP, COPLANAR] and draw.grip_blocks.tolist()[1:] == [2, -1]
     assert sampler.metrics()["starts/crowded"] == 1 and sampler.metrics()["starts/grasp"] == 2
     env = FetchManipulateVectorEnv(1, n_blocks=2, num_threads=1)
     env.reset(seed=0)

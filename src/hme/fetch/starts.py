@@ -85,24 +85,33 @@ class StartsConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check_probabilities(self) -> StartsConfig:
-        total = self.held + self.stack + self.below + self.grasp
+        drawn = self.drawn_shares()
+        total = sum(drawn.values())
         if total > 1.0 + 1e-12:
+            names = " + ".join(f"starts.{START_NAMES[kind]}" for kind in drawn)
+            values = " + ".join(str(share) for share in drawn.values())
             raise ValueError(
-                f"starts.held + starts.stack + starts.below + starts.grasp = {self.held} + {self.stack} + "
-                f"{self.below} + {self.grasp} = {total} exceeds 1 (the start types exclude each other; "
-                "coplanar takes the rest)"
+                f"{names} = {values} = {total} exceeds 1 (the start types exclude each other; coplanar "
+                "takes the rest)"
             )
         return self
 
     @property
     def enabled(self) -> bool:
         """Whether any training start is not coplanar (only then is the start RNG drawn from)."""
-        return self.held > 0.0 or self.stack > 0.0 or self.below > 0.0 or self.grasp > 0.0
+        return any(share > 0.0 for share in self.drawn_shares().values())
+
+    def drawn_shares(self) -> dict[int, float]:
+        """The probability of each start type but coplanar, in the order of their ids."""
+        return {HELD: self.held, STACK: self.stack, BELOW: self.below, GRASP: self.grasp}
 
     def shares(self) -> dict[int, float]:
         """The probability of each start type (coplanar takes the rest)."""
-        rest = 1.0 - self.held - self.stack - self.below - self.grasp
-        return {COPLANAR: rest, HELD: self.held, STACK: self.stack, BELOW: self.below, GRASP: self.grasp}
+        drawn = self.drawn_shares()
+        rest = 1.0
+        for share in drawn.values():
+            rest -= share
+        return {COPLANAR: rest, **drawn}
 
     def height_limit(self, n_blocks: int) -> int:
         """The tallest stack built with ``n_blocks`` blocks."""
@@ -135,7 +144,7 @@ class StartDraw:
     """(n,) int8 start type of each world."""
     held_blocks: np.ndarray
     """(n,) the block each held start holds (-1 elsewhere)."""
-    below_blocks: np.ndarray
+    grip_blocks: np.ndarray
     """(n,) the block each below start puts under the gripper, or each grasp start between the fingers (-1
     elsewhere)."""
     orders: np.ndarray
@@ -178,19 +187,18 @@ class StartSampler:
         held_keys = self.rng.random((n, blocks))
         height_u = self.rng.random(n)
         order_keys = self.rng.random((n, blocks))
-        kinds = np.full(n, COPLANAR, dtype=np.int8)
-        kinds[u < c.held + c.stack + c.below + c.grasp] = GRASP
-        kinds[u < c.held + c.stack + c.below] = BELOW
-        kinds[u < c.held + c.stack] = STACK
-        kinds[u < c.held] = HELD
+        # the first type whose cumulative share exceeds u; u above them all: coplanar
+        drawn = c.drawn_shares()
+        ids = np.array([*drawn, COPLANAR], dtype=np.int8)
+        kinds = ids[np.searchsorted(np.cumsum(list(drawn.values())), u, side="right")]
         held_blocks = np.where(kinds == HELD, held_keys.argmax(axis=1), -1)
         # a below (grasp) start moves the block already under the gripper (between the fingers) if there
         # is one, else a random one (the same keys); two there: coplanar
         occupied = np.where((kinds == GRASP)[:, None], in_fingers, under)
         crowded = ((kinds == BELOW) | (kinds == GRASP)) & (occupied.sum(axis=1) > 1)
         kinds[crowded] = COPLANAR
-        below_keys = np.where(occupied, 1.0 + held_keys, held_keys)
-        below_blocks = np.where((kinds == BELOW) | (kinds == GRASP), below_keys.argmax(axis=1), -1)
+        grip_keys = np.where(occupied, 1.0 + held_keys, held_keys)
+        grip_blocks = np.where((kinds == BELOW) | (kinds == GRASP), grip_keys.argmax(axis=1), -1)
         limit = c.height_limit(blocks)
         # two high with probability stack_of_two, else uniform over 3..limit (the rest of the same uniform)
         rescaled = (height_u - c.stack_of_two) / max(1.0 - c.stack_of_two, 1e-12)
@@ -211,7 +219,7 @@ class StartSampler:
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
         self.crowded += int(crowded.sum())
-        return StartDraw(kinds, held_blocks, below_blocks, orders)
+        return StartDraw(kinds, held_blocks, grip_blocks, orders)
 
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
         """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
@@ -226,9 +234,9 @@ class StartSampler:
             rows[stack],
             draw.orders[stack],
             below_rows=rows[below],
-            below_blocks=draw.below_blocks[below],
+            below_blocks=draw.grip_blocks[below],
             grasp_rows=rows[grasp],
-            grasp_blocks=draw.below_blocks[grasp],
+            grasp_blocks=draw.grip_blocks[grasp],
         )
         return draw, obs
 
