@@ -183,6 +183,51 @@ def test_grasp_starts_put_a_block_between_the_open_fingers_one_closing_from_a_gr
     assert rested[rows, 3:5].min() > 0.049  # still open after the still steps: nothing held the block
 
 
+@pytest.mark.parametrize(("n_blocks", "height", "descent"), [(2, 0.05, 2), (3, 0.1, 3)])
+def test_grasp_starts_above_the_block_hold_the_open_fingers_over_it_one_descent_from_a_grasp(
+    n_blocks: int, height: float, descent: int
+) -> None:
+    config = StartsConfig(grasp=1.0, grasp_heights=[height])
+    env, first, rows, block, positions = _centred_start(n_blocks, GRASP, config, 12)
+    assert np.abs(first[rows, 2] - positions[:, 2] - height).max() < 1e-3  # the grip site that far above
+    assert first[rows, 3:5].min() > 0.049  # fingers fully open
+    # go down with the fingers open, close, raise: no horizontal move
+    script = [[0.0, 0.0, -1.0, 1.0]] * descent + [[0.0, 0.0, 0.0, -1.0]] * 3 + [[0.0, 0.0, 1.0, -1.0]] * 4
+    rested = _still_then_lifted_by(env, rows, block, positions, script)
+    # the gripper stays over the block while still (measured: it sinks 1.7 mm as the arm settles)
+    assert np.abs(rested[rows, 2] - first[rows, 2]).max() < 3e-3
+
+
+def test_grasp_heights_are_drawn_uniformly_from_the_stack_heights_uniform_and_checked() -> None:
+    heights = [0.0, 0.04, 0.08]
+    sampler = StartSampler(
+        StartsConfig(held=0.2, grasp=0.5, grasp_heights=heights), 3, np.random.default_rng(1)
+    )
+    single = StartSampler(StartsConfig(held=0.2, grasp=0.5), 3, np.random.default_rng(1))
+    draw, one = sampler.draw(np.ones((3000, 3), dtype=bool)), single.draw(np.ones((3000, 3), dtype=bool))
+    grasp = draw.kinds == GRASP
+    assert (draw.kinds == one.kinds).all() and (draw.grip_blocks == one.grip_blocks).all()
+    assert (draw.grip_heights[~grasp] == 0).all() and (one.grip_heights == 0).all()
+    shares = np.array([(draw.grip_heights[grasp] == h).mean() for h in heights])
+    assert np.allclose(shares, 1 / 3, atol=0.05)  # +-4 sd of about 1 500 draws
+    assert sampler.rng.bit_generator.state == single.rng.bit_generator.state  # nothing more drawn
+    env = FetchManipulateVectorEnv(2, n_blocks=2, num_threads=1)
+    env.reset(seed=0)
+    empty = np.zeros(0, dtype=np.int64)
+    with pytest.raises(
+        ValueError, match=r"grasp_heights \[0\.05\] must give one height per grasp row \[0, 1\]"
+    ):
+        env.arrange_starts(
+            empty,
+            empty,
+            empty,
+            np.zeros((0, 2), np.int64),
+            grasp_rows=[0, 1],
+            grasp_blocks=[0, 0],
+            grasp_heights=[0.05],
+        )
+
+
 def test_a_grasp_start_moves_the_block_already_between_the_fingers_and_skips_crowded_worlds() -> None:
     sampler = StartSampler(StartsConfig(grasp=1.0), 3, np.random.default_rng(0))
     in_fingers = np.array([[False, False, False], [False, False, True], [True, True, False]])
@@ -246,6 +291,9 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
         (["trainer.starts.stack=1.5"], r"stack"),
         (["trainer.starts.max_height=3"], r"max_height=3 exceeds n_blocks=2"),
         (["trainer.starts.goals_from=held"], r"goals_from"),
+        (["trainer.starts.grasp_heights=[0.0,0.12]"], r"grasp height 0\.12 m is outside \[0, 0\.1\]"),
+        (["trainer.starts.grasp_heights=[-0.01]"], r"grasp height -0\.01 m is outside"),
+        (["trainer.starts.grasp_heights=[]"], r"grasp_heights"),
     ],
 )
 def test_bad_start_options_are_refused_naming_the_value(option: list[str], message: str) -> None:
@@ -298,6 +346,7 @@ def _starts_config(epochs: int, *extra: str):
         "trainer.starts.stack=0.2",
         "trainer.starts.below=0.2",
         "trainer.starts.grasp=0.2",
+        "trainer.starts.grasp_heights=[0.0,0.05]",
         "trainer.her.strategy=future",
         "trainer.replay.stratified=true",
     )

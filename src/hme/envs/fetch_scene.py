@@ -63,6 +63,9 @@ OPEN_FINGER_QPOS = 0.05
 """Finger joint position of a fully open gripper (the joints' upper limit): 10 cm between the fingers."""
 LOWERING_STEPS = 20
 """Env steps of 20 substeps that bring the gripper from its initial pose down to a block's height."""
+GRASP_HEIGHT_LIMIT = 0.1
+"""Highest grip site above a resting block's centre that a grasp start may put the open fingers at (the
+initial pose is 0.11 m above it)."""
 
 UNLIMITED_JOINTS = (
     "robot0:torso_lift_joint",
@@ -299,15 +302,15 @@ def _settle(model: mujoco.MjModel, ids: SceneIds) -> tuple[np.ndarray, np.ndarra
     return state, data.site_xpos[ids.grip_site].copy()
 
 
-def _lower(model: mujoco.MjModel, ids: SceneIds, initial_state: np.ndarray) -> np.ndarray:
-    """From the state after setup, lower the grip site straight down to ``BLOCK_REST_Z`` with the fingers
-    opening, and let it settle; returns that integration state (the blocks stay where the model puts
-    them, far from the gripper; a grasp start replaces them)."""
+def _lower(model: mujoco.MjModel, ids: SceneIds, initial_state: np.ndarray, height: float) -> np.ndarray:
+    """From the state after setup, lower the grip site straight down to ``height`` above ``BLOCK_REST_Z``
+    with the fingers opening, and let it settle; returns that integration state (the blocks stay where the
+    model puts them, far from the gripper; a grasp start replaces them)."""
     data = mujoco.MjData(model)
     mujoco.mj_setState(model, data, initial_state, STATE_SPEC)
     mujoco.mj_forward(model, data)
     target = data.site_xpos[ids.grip_site].copy()
-    target[2] = BLOCK_REST_Z
+    target[2] = BLOCK_REST_Z + height
     data.mocap_pos[ids.mocap] += target - data.site_xpos[ids.grip_site]
     data.ctrl[:] = OPEN_FINGER_QPOS
     mujoco.mj_step(model, data, nstep=LOWERING_STEPS * N_SUBSTEPS)
@@ -321,12 +324,40 @@ def _compiled(n_blocks: int) -> CompiledScene:
     model = build_spec(n_blocks).compile()
     ids = scene_ids(model, n_blocks)
     state, grip = _settle(model, ids)
-    lowered = _lower(model, ids, state)
+    lowered = _lower(model, ids, state, 0.0)
     for array in (state, grip, lowered):
         array.setflags(write=False)
     return CompiledScene(
         model=model, ids=ids, initial_state=state, initial_grip_pos=grip, lowered_state=lowered
     )
+
+
+def check_grasp_height(height: float) -> float:
+    """``height`` as a float if a grasp start may put the grip site there, else a ValueError naming it."""
+    if not 0.0 <= height <= GRASP_HEIGHT_LIMIT:
+        raise ValueError(
+            f"grasp height {height} m is outside [0, {GRASP_HEIGHT_LIMIT}] (the grip site's height above a "
+            "resting block's centre, below the initial pose)"
+        )
+    return float(height)
+
+
+@cache
+def _lowered_above(n_blocks: int, height: float) -> np.ndarray:
+    shared = _compiled(n_blocks)
+    state = _lower(shared.model, shared.ids, shared.initial_state, height)
+    state.setflags(write=False)
+    return state
+
+
+def lowered_state(n_blocks: int, height: float) -> np.ndarray:
+    """The robot of a grasp start with the grip site ``height`` m above a resting block's centre, fingers
+    open, as an integration state (height 0 is :attr:`CompiledScene.lowered_state`); computed once per
+    process, block count and height."""
+    height = check_grasp_height(height)
+    if height == 0.0:
+        return _compiled(check_n_blocks(n_blocks)).lowered_state
+    return _lowered_above(check_n_blocks(n_blocks), height)
 
 
 def compile_scene(n_blocks: int) -> CompiledScene:

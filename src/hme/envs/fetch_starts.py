@@ -15,11 +15,13 @@ keeps them:
   fingers as reset (closed: a grasp is then one opening, a descent of about 11 cm and a closing). No other
   block may lie within ``MIN_BLOCK_SPACING`` of that spot (:func:`blocks_under_grip`), which the caller
   checks;
-* **grasp**: the robot is the scene's ``lowered_state`` (the gripper lowered straight down from its initial
-  pose until the grip site is at a resting block's centre height, fingers fully open) and the block rests
-  flat on the table centred between the fingers, at rest: closing the fingers grasps it. No other block may
-  lie in the open fingers' footprint (:func:`blocks_in_open_fingers`), which the caller checks; the
-  environment swaps the robot's state in (:meth:`hme.envs.vector.FetchManipulateVectorEnv.arrange_starts`).
+* **grasp**: the robot is one of the scene's lowered states (:func:`hme.envs.fetch_scene.lowered_state`:
+  the gripper lowered straight down from its initial pose until the grip site is at a resting block's
+  centre height, or a given height above it, fingers fully open) and the block rests flat on the table
+  centred under the grip site, at rest: at height 0 it is between the fingers and closing them grasps it.
+  No other block may lie in the open fingers' footprint (:func:`blocks_in_open_fingers`), which the caller
+  checks; the environment swaps the robot's state in
+  (:meth:`hme.envs.vector.FetchManipulateVectorEnv.arrange_starts`).
 
 A stack of three or more blocks reaches the height of the fingers, so its base should be away from the
 gripper (:func:`stack_base_clear`); taking it is the caller's choice.
@@ -100,7 +102,7 @@ def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.
 
 def place_between_fingers(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
     """Put block ``blocks[i]`` of world ``rows[i]`` on the table centred between that world's open fingers
-    (the gripper already lowered: the robot of ``lowered_state``)."""
+    (the gripper already lowered: the robot of a lowered state)."""
     where = f"in the open fingers' footprint (+-{OPEN_FINGERS_FOOTPRINT.tolist()} m around the grip site)"
     _centre_under_grip(world, ids, rows, blocks, blocks_in_open_fingers, where)
 

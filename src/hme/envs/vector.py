@@ -27,7 +27,7 @@ from gymnasium.vector.utils import batch_space
 from hme.envs import fetch_core as core
 from hme.envs import fetch_starts
 from hme.envs.fetch_manipulate import ObsDict, action_space, observation_space
-from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene
+from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene, lowered_state
 from hme.envs.render import OffscreenRenderer, check_render_mode, viewer_camera
 from hme.envs.seeding import per_env_seeds
 from hme.semantics.layout import Layout, check_n_blocks, layout
@@ -108,7 +108,6 @@ class FetchManipulateVectorEnv(VectorEnv):
         self.initial_gripper_xpos = scene.initial_grip_pos
         self._ids = scene.ids
         self._initial_state = scene.initial_state
-        self._lowered_state = scene.lowered_state
         self._world = core.WorldArrays.of_batch(self.batch)
 
         self.single_observation_space = observation_space(self.n_blocks)
@@ -223,12 +222,14 @@ class FetchManipulateVectorEnv(VectorEnv):
         below_blocks: np.ndarray | None = None,
         grasp_rows: np.ndarray | None = None,
         grasp_blocks: np.ndarray | None = None,
+        grasp_heights: np.ndarray | None = None,
     ) -> ObsDict:
         """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
         ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
         the blocks of ``stack_orders[i]`` (base first, -1 padding), world ``below_rows[i]`` has block
         ``below_blocks[i]`` right below its gripper, world ``grasp_rows[i]`` has its gripper lowered around
-        block ``grasp_blocks[i]`` with the fingers open; returns the observation."""
+        block ``grasp_blocks[i]`` with the fingers open (or above it, the grip site ``grasp_heights[i]`` m
+        above the block's centre; None: all at 0); returns the observation."""
         held_rows = np.asarray(held_rows, dtype=np.int64)
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
         below_rows, below_blocks = self._rows_with_blocks(below_rows, below_blocks, "below")
@@ -240,7 +241,13 @@ class FetchManipulateVectorEnv(VectorEnv):
         if below_rows.size:
             fetch_starts.place_below(self._world, self._ids, below_rows, below_blocks)
         if grasp_rows.size:
-            self._lower_gripper(grasp_rows)
+            heights = np.zeros(grasp_rows.size) if grasp_heights is None else np.asarray(grasp_heights, float)
+            if heights.shape != grasp_rows.shape:
+                raise ValueError(
+                    f"grasp_heights {heights.tolist()} must give one height per grasp row "
+                    f"{grasp_rows.tolist()}"
+                )
+            self._lower_gripper(grasp_rows, heights)
             fetch_starts.place_between_fingers(self._world, self._ids, grasp_rows, grasp_blocks)
         # sorted, as mujoco.batch wants
         rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows, grasp_rows]))
@@ -284,11 +291,13 @@ class FetchManipulateVectorEnv(VectorEnv):
             blocks = np.zeros(0, dtype=np.int64)
         return rows, np.asarray(blocks, dtype=np.int64)
 
-    def _lower_gripper(self, rows: np.ndarray) -> None:
-        """Give worlds ``rows`` (sorted) the scene's lowered robot, keeping their blocks' poses."""
+    def _lower_gripper(self, rows: np.ndarray, heights: np.ndarray) -> None:
+        """Give worlds ``rows`` (sorted) the scene's robot lowered to ``heights`` (one per row) above a
+        resting block's centre, keeping their blocks' poses."""
         block_qpos = self._ids.block_qpos.reshape(-1)
         kept = self._world.qpos[rows[:, None], block_qpos[None]].copy()
-        self.batch.state[rows] = self._lowered_state
+        for height in np.unique(heights):  # a few configured heights, each state computed once
+            self.batch.state[rows[heights == height]] = lowered_state(self.n_blocks, float(height))
         self._world.qpos[rows[:, None], block_qpos[None]] = kept
         self._world.qvel[rows[:, None], self._ids.block_dof.reshape(-1)[None]] = 0.0
         self.batch.forward(rows)  # the grip site where the lowered robot puts it

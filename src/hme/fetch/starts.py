@@ -20,7 +20,9 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
 * ``grasp``: probability that the gripper starts lowered to the table with its fingers open around one block
   (uniform), so that closing them grasps it (the step between a below start and a held one). A block
   already in the open fingers' footprint is the one moved between them; when two are, the world starts
-  coplanar (``starts/crowded``);
+  coplanar (``starts/crowded``). With ``grasp_heights`` the grip site starts at one of several heights
+  above the block's centre (uniform), the fingers open over it: a descent, then a closing, away from a
+  grasp (a reverse curriculum over the descent);
 * coplanar otherwise (``1 - held - stack - below - grasp``).
 
 Evaluation always starts coplanar. With ``held = stack = below = grasp = 0`` (the default) nothing is
@@ -36,7 +38,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal, TypedDict
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from hme.envs.fetch_scene import GRASP_HEIGHT_LIMIT, check_grasp_height
 
 if TYPE_CHECKING:
     from hme.envs.fetch_manipulate import ObsDict
@@ -71,6 +75,12 @@ class StartsConfig(BaseModel):
         le=1.0,
         description="Probability of a start with the gripper lowered, fingers open, around one block.",
     )
+    grasp_heights: list[float] = Field(
+        default_factory=lambda: [0.0],
+        min_length=1,
+        description="Heights (m) of the grip site above the block's centre at a grasp start, one drawn "
+        f"uniformly per start; each in [0, {GRASP_HEIGHT_LIMIT}] (0: the fingers around the block).",
+    )
     stack_of_two: float = Field(
         0.7, ge=0.0, le=1.0, description="Share of stacks of two among pre-built stacks (DECSTR: 0.7)."
     )
@@ -82,6 +92,11 @@ class StartsConfig(BaseModel):
         description="'all': configurations reached from any start become known goals; 'coplanar': only "
         "those of episodes that started coplanar (and the partner's goals, as the paper).",
     )
+
+    @field_validator("grasp_heights")
+    @classmethod
+    def _check_grasp_heights(cls, heights: list[float]) -> list[float]:
+        return [check_grasp_height(height) for height in heights]
 
     @model_validator(mode="after")
     def _check_probabilities(self) -> StartsConfig:
@@ -149,14 +164,16 @@ class StartDraw:
     elsewhere)."""
     orders: np.ndarray
     """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
+    grip_heights: np.ndarray
+    """(n,) the grip site's height above the block's centre at each grasp start (0 elsewhere)."""
 
 
 class StartSampler:
     """Draws start types, held blocks and stacks from its own generator (checkpointed by the trainer).
 
     Every call draws the same amount per world whatever comes out (one uniform for the type, N for the
-    held block, one for the height, N for the stack's blocks), so the stream's position depends only on
-    how many worlds were reset.
+    held block, one for the height of a stack or of a grasp start's grip, N for the stack's blocks), so
+    the stream's position depends only on how many worlds were reset.
     """
 
     def __init__(self, config: StartsConfig, n_blocks: int, rng: np.random.Generator) -> None:
@@ -216,10 +233,14 @@ class StartSampler:
         orders = np.concatenate([base[:, None], rest], axis=1)
         orders = np.where(np.arange(blocks)[None] < height[:, None], orders, -1)
         orders[kinds != STACK] = -1
+        # a grasp start's grip height: uniform over the configured ones (the stack height's uniform, unused)
+        levels = np.asarray(c.grasp_heights)
+        level = np.minimum((height_u * levels.size).astype(np.int64), levels.size - 1)
+        grip_heights = np.where(kinds == GRASP, levels[level], 0.0)
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
         self.crowded += int(crowded.sum())
-        return StartDraw(kinds, held_blocks, grip_blocks, orders)
+        return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights)
 
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
         """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
@@ -237,6 +258,7 @@ class StartSampler:
             below_blocks=draw.grip_blocks[below],
             grasp_rows=rows[grasp],
             grasp_blocks=draw.grip_blocks[grasp],
+            grasp_heights=draw.grip_heights[grasp],
         )
         return draw, obs
 
