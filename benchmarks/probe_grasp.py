@@ -16,6 +16,8 @@ evaluates directly), from
   the gripper; a world where another block lies there stays coplanar, counted in ``crowded``), and
 * **grasp** starts (``trainer.starts.grasp``: the gripper lowered to the table, fingers open, around the
   upper block; a world with another block in the open fingers' footprint stays coplanar, ``crowded``),
+  and with ``--grasp-heights`` also the grip site that high above it (``trainer.starts.grasp_heights``),
+  reported as ``grasp@<height>``,
 
 with the deterministic policy (tanh of the mean, as evaluation), the stochastic one (as training) and
 uniformly random actions (a reference that needs no run; computed once per block count and horizon).
@@ -59,6 +61,23 @@ KEEP_STEPS = (10, 25)
 """Steps after which held starts report the share still holding (and at the last step)."""
 POLICIES = ("deterministic", "stochastic", "random")
 START_TYPES = ("coplanar", "held", "below", "grasp")
+
+
+def start_names(starts: list[str], grasp_heights: list[float]) -> list[str]:
+    """The probed start cells: each start type, ``grasp`` once per height (``grasp@<h>`` above 0)."""
+    names: list[str] = []
+    for start in starts:
+        if start != "grasp":
+            names.append(start)
+            continue
+        names += ["grasp" if height == 0.0 else f"grasp@{height:g}" for height in grasp_heights]
+    return names
+
+
+def parse_start(name: str) -> tuple[str, float]:
+    """``grasp@0.05`` -> (``grasp``, 0.05); any other name -> (name, 0.0)."""
+    kind, _, height = name.partition("@")
+    return kind, float(height) if height else 0.0
 
 
 def stack_goals(n_blocks: int) -> tuple[str, np.ndarray]:
@@ -114,15 +133,18 @@ def rollout(
     obs, _ = env.reset(seed=seeds, options={"goals": goals})
     none, no_stack = np.zeros(0, dtype=np.int64), np.zeros((0, env.n_blocks), dtype=np.int64)
     crowded = 0
-    if start == "held":
+    kind, height = parse_start(start)
+    if kind == "held":
         obs = env.arrange_starts(np.arange(k), upper, none, no_stack)
-    elif start in ("below", "grasp"):
+    elif kind in ("below", "grasp"):
         rows = np.arange(k)
-        others = env.blocks_under_gripper(rows) if start == "below" else env.blocks_in_open_fingers(rows)
+        others = env.blocks_under_gripper(rows) if kind == "below" else env.blocks_in_open_fingers(rows)
         others[rows, upper] = False
         free = np.flatnonzero(~others.any(axis=1))
         crowded = k - free.size
-        placed = {f"{start}_rows": free, f"{start}_blocks": upper[free]}
+        placed: dict[str, np.ndarray] = {f"{kind}_rows": free, f"{kind}_blocks": upper[free]}
+        if kind == "grasp":
+            placed["grasp_heights"] = np.full(free.size, height)
         obs = env.arrange_starts(none, none, none, no_stack, **placed)
     observations = np.empty((k, steps + 1, obs["observation"].shape[1]), dtype=np.float32)
     achieved = np.empty((k, steps + 1, env.layout.dim), dtype=np.int8)
@@ -275,7 +297,7 @@ def probe_run(
             results: dict[str, dict[str, Any]] = {}
             try:
                 for policy in POLICIES:
-                    for start in START_TYPES:
+                    for start in start_names(args.starts, args.grasp_heights):
                         began = time.perf_counter()
                         key = (n_blocks, steps, start)
                         if policy == "random" and key in random_cache:
@@ -367,17 +389,19 @@ def markdown(report: dict[str, Any]) -> str:
         crowded = {
             key: numbers["crowded"]
             for key, numbers in run["results"].items()
-            if key.endswith(("/below", "/grasp"))
+            if parse_start(key.split("/")[1])[0] in ("below", "grasp")
         }
         if crowded:
             counts = ", ".join(f"{key} {n}" for key, n in crowded.items())
             lines += ["", f"Below and grasp starts left coplanar (another block in the way): {counts}."]
         steps = run["steps"]
-        lines += ["", "Held starts, share still holding (held at every step so far):", ""]
-        keep = [t for t in (0, *KEEP_STEPS) if t < steps]
-        lines.append("| policy | " + " | ".join(f"kept {t}" for t in (*keep[1:], steps)) + " | end S2 |")
-        lines.append("|---|" + "---:|" * (len(keep) + 1))
-        for policy in POLICIES:
+        held = [p for p in POLICIES if f"{p}/held" in run["results"]]
+        if held:
+            lines += ["", "Held starts, share still holding (held at every step so far):", ""]
+            keep = [t for t in (0, *KEEP_STEPS) if t < steps]
+            lines.append("| policy | " + " | ".join(f"kept {t}" for t in (*keep[1:], steps)) + " | end S2 |")
+            lines.append("|---|" + "---:|" * (len(keep) + 1))
+        for policy in held:
             numbers = run["results"][f"{policy}/held"]
             cells = [f"{numbers[f'kept_{t}']:.2f}" for t in (*keep[1:], steps)]
             lines.append(f"| {policy} | " + " | ".join(cells) + f" | {numbers['end_goal']:.2f} |")
@@ -408,6 +432,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--worlds", type=int, default=200, help="worlds stepped together")
     parser.add_argument("--steps", type=int, default=None, help="override the run's evaluation horizon")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--starts", nargs="+", choices=START_TYPES, default=list(START_TYPES), help="start types to probe"
+    )
+    parser.add_argument(
+        "--grasp-heights",
+        nargs="+",
+        type=float,
+        default=[0.0],
+        help="grip heights (m) above the block's centre of the probed grasp starts",
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/grasp_probe"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
