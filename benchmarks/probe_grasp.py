@@ -364,8 +364,8 @@ def markdown(report: dict[str, Any]) -> str:
         "Held starts put the upper block in the closed gripper at the initial grip site (about 0.11 m above "
         "rest, so lift is true at step 0); kept t: held at every step 0..t. Below starts put it on the table "
         "right below the grip site (fingers closed, as reset); grasp starts put it between the open fingers "
-        "of the gripper lowered to the table; a world with another block in the way stays coplanar (counted "
-        "below each table).",
+        "of the gripper lowered to the table (grasp@h: the open fingers h m higher, over it); a world with "
+        "another block in the way stays coplanar (counted below each table).",
         "",
     ]
     for run in report["runs"]:
