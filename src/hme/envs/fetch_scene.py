@@ -280,9 +280,6 @@ class CompiledScene:
     """Full ``mjSTATE_INTEGRATION`` vector after setup; every reset starts from it."""
     initial_grip_pos: np.ndarray
     """Grip site position after setup (~(1.342, 0.749, 0.535)); blocks start around its xy."""
-    lowered_state: np.ndarray
-    """The state after setup with the gripper then lowered at the same xy to a resting block's centre
-    height, fingers fully open (a grasp start's robot, :func:`_lower`)."""
 
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -324,12 +321,9 @@ def _compiled(n_blocks: int) -> CompiledScene:
     model = build_spec(n_blocks).compile()
     ids = scene_ids(model, n_blocks)
     state, grip = _settle(model, ids)
-    lowered = _lower(model, ids, state, 0.0)
-    for array in (state, grip, lowered):
+    for array in (state, grip):
         array.setflags(write=False)
-    return CompiledScene(
-        model=model, ids=ids, initial_state=state, initial_grip_pos=grip, lowered_state=lowered
-    )
+    return CompiledScene(model=model, ids=ids, initial_state=state, initial_grip_pos=grip)
 
 
 def check_grasp_height(height: float) -> float:
@@ -343,7 +337,7 @@ def check_grasp_height(height: float) -> float:
 
 
 @cache
-def _lowered_above(n_blocks: int, height: float) -> np.ndarray:
+def _lowered(n_blocks: int, height: float) -> np.ndarray:
     shared = _compiled(n_blocks)
     state = _lower(shared.model, shared.ids, shared.initial_state, height)
     state.setflags(write=False)
@@ -351,13 +345,10 @@ def _lowered_above(n_blocks: int, height: float) -> np.ndarray:
 
 
 def lowered_state(n_blocks: int, height: float) -> np.ndarray:
-    """The robot of a grasp start with the grip site ``height`` m above a resting block's centre, fingers
-    open, as an integration state (height 0 is :attr:`CompiledScene.lowered_state`); computed once per
-    process, block count and height."""
-    height = check_grasp_height(height)
-    if height == 0.0:
-        return _compiled(check_n_blocks(n_blocks)).lowered_state
-    return _lowered_above(check_n_blocks(n_blocks), height)
+    """The robot of a grasp start with the grip site ``height`` m above a resting block's centre (0: at
+    it, the fingers around the block), fingers open, as an integration state; computed once per process,
+    block count and height."""
+    return _lowered(check_n_blocks(n_blocks), check_grasp_height(height))
 
 
 def compile_scene(n_blocks: int) -> CompiledScene:
@@ -372,5 +363,4 @@ def compile_scene(n_blocks: int) -> CompiledScene:
         ids=shared.ids,
         initial_state=shared.initial_state,
         initial_grip_pos=shared.initial_grip_pos,
-        lowered_state=shared.lowered_state,
     )
