@@ -49,7 +49,7 @@ from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import LIFT_HEIGHT, block_positions, held_blocks
 from hme.goals.evaluation import evaluation_classes
-from hme.semantics.layout import layout
+from hme.semantics.layout import ON_TABLE_Z, layout
 
 ActFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -211,14 +211,18 @@ def run_batches(
     worlds: int,
     envs: dict[int, FetchManipulateVectorEnv],
     before_batch: Callable[[int], None] | None = None,
+    on_table_z: float = ON_TABLE_Z,
 ) -> dict[str, Any]:
-    """All rollouts in batches of at most ``worlds`` worlds; summarised together."""
+    """All rollouts in batches of at most ``worlds`` worlds (perceiving ``on_table`` up to ``on_table_z``);
+    summarised together."""
     parts: list[tuple[np.ndarray, np.ndarray, int]] = []
     for first in range(0, goals.shape[0], worlds):
         end = min(first + worlds, goals.shape[0])
         size = end - first
         if size not in envs:
-            envs[size] = FetchManipulateVectorEnv(size, n_blocks=n_blocks, num_threads=1)
+            envs[size] = FetchManipulateVectorEnv(
+                size, n_blocks=n_blocks, num_threads=1, on_table_z=on_table_z
+            )
         if before_batch is not None:
             before_batch(first)
         parts.append(
@@ -238,6 +242,13 @@ def horizon(run: LoadedRun) -> tuple[int, str]:
     return int(s.rollout_length), "rollout_length (one planner sub-goal rollout)"
 
 
+def perceived_on_table_z(run: LoadedRun) -> float:
+    """The ``on_table`` threshold the run's agent perceives with (``trainer.perceived_on_table_z``)."""
+    trainer: Any = run.trainer  # the Fetch trainer (the Trainer protocol has no settings)
+    value = trainer.settings.perceived_on_table_z
+    return ON_TABLE_Z if value is None else float(value)
+
+
 def random_act(seed: int) -> ActFn:
     """Uniform actions in [-1, 1] from a seeded generator."""
     rng = np.random.default_rng(seed)
@@ -251,7 +262,7 @@ def random_act(seed: int) -> ActFn:
 def probe_run(
     run_dir: Path,
     args: argparse.Namespace,
-    random_cache: dict[tuple[int, int, str], dict[str, Any]],
+    random_cache: dict[tuple[int, int, str, float], dict[str, Any]],
 ) -> dict[str, Any]:
     """Copy, load and probe one run; returns its results."""
     with tempfile.TemporaryDirectory(prefix="probe_grasp_") as tmp:
@@ -260,6 +271,7 @@ def probe_run(
             trainer: Any = run.trainer
             n_blocks = int(trainer.settings.n_blocks)
             steps, steps_from = horizon(run)
+            on_table_z = perceived_on_table_z(run)
             if args.steps is not None:
                 steps, steps_from = args.steps, "--steps"
             row = metrics_row(snapshot["rows"], run.epoch)
@@ -274,6 +286,7 @@ def probe_run(
                 "steps": steps,
                 "steps_from": steps_from,
                 "eval_protocol": trainer.settings.eval_protocol,
+                "on_table_z": on_table_z,
             }
             name, members = stack_goals(n_blocks)
             rng = np.random.default_rng(args.seed)
@@ -299,7 +312,7 @@ def probe_run(
                 for policy in POLICIES:
                     for start in start_names(args.starts, args.grasp_heights):
                         began = time.perf_counter()
-                        key = (n_blocks, steps, start)
+                        key = (n_blocks, steps, start, on_table_z)
                         if policy == "random" and key in random_cache:
                             results[f"{policy}/{start}"] = random_cache[key]
                             print(f"  {run_dir.name}: {policy}/{start} (reused)", flush=True)
@@ -316,6 +329,7 @@ def probe_run(
                             args.worlds,
                             envs,
                             reseed_agent if policy == "stochastic" else None,
+                            on_table_z,
                         )
                         results[f"{policy}/{start}"] = numbers
                         if policy == "random":
@@ -455,7 +469,7 @@ def main(argv: list[str] | None = None) -> int:
         "lift_height_m": LIFT_HEIGHT,
         "runs": [],
     }
-    random_cache: dict[tuple[int, int, str], dict[str, Any]] = {}
+    random_cache: dict[tuple[int, int, str, float], dict[str, Any]] = {}
     for run_dir in args.run_dirs:
         began = time.perf_counter()
         print(f"{run_dir}: probing", flush=True)

@@ -19,7 +19,12 @@ import mujoco
 import numpy as np
 
 from hme.envs.fetch_scene import BLOCK_REST_Z, GRIPPER_ROTATION, N_SUBSTEPS, TIMESTEP, SceneIds
-from hme.semantics.layout import configuration_dim, configurations_from_positions, incremental_reward
+from hme.semantics.layout import (
+    ON_TABLE_Z,
+    configuration_dim,
+    configurations_from_positions,
+    incremental_reward,
+)
 
 ACTION_DIM = 4
 ACTION_SCALE = 0.05
@@ -152,9 +157,10 @@ def observe(world: WorldArrays, ids: SceneIds) -> np.ndarray:
     return np.concatenate([body, blocks.reshape(k, -1)], axis=1).astype(np.float32)
 
 
-def achieved_configurations(world: WorldArrays, ids: SceneIds) -> np.ndarray:
-    """Semantic configurations ``(K, D)`` of the blocks, float32 in {-1, +1}."""
-    return configurations_from_positions(block_positions(world, ids)).astype(np.float32)
+def achieved_configurations(world: WorldArrays, ids: SceneIds, on_table_z: float = ON_TABLE_Z) -> np.ndarray:
+    """Semantic configurations ``(K, D)`` of the blocks, float32 in {-1, +1} (``on_table`` up to
+    ``on_table_z``)."""
+    return configurations_from_positions(block_positions(world, ids), on_table_z).astype(np.float32)
 
 
 def compute_reward(achieved: np.ndarray, desired: np.ndarray, reward_type: str) -> np.ndarray:

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from hme.envs import fetch_core as core
 from hme.envs.fetch_scene import N_SUBSTEPS, STATE_SPEC, compile_scene
 from hme.envs.render import OffscreenRenderer, check_render_mode, viewer_camera
-from hme.semantics.layout import Layout, check_n_blocks, layout
+from hme.semantics.layout import ON_TABLE_Z, Layout, check_n_blocks, check_on_table_z, layout
 
 ObsDict = dict[str, np.ndarray]
 RESET_OPTIONS = ("goal",)
@@ -71,7 +71,8 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
 
     Arguments:
         ``n_blocks`` (2..5, default 5), ``reward_type``, ``render_mode`` (None or "rgb_array"),
-        ``width``/``height`` of rendered frames (default 480).
+        ``width``/``height`` of rendered frames (default 480), ``on_table_z`` (the highest block centre that
+        is ``on_table``; default the authors' 0.426 m, docs/gangstr.md "Perceived on_table").
 
     Version History:
         v0: first version; dynamics of the authors' mujoco_py 2.1 runs (see docs/fetch_manipulate.md).
@@ -87,14 +88,16 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
         render_mode: str | None = None,
         width: int = 480,
         height: int = 480,
+        on_table_z: float = ON_TABLE_Z,
         **unknown: Any,
     ) -> None:
         if unknown:
             raise ValueError(
                 f"unknown keyword argument(s) {sorted(unknown)} for FetchManipulateEnv; "
-                "expected n_blocks, reward_type, render_mode, width, height"
+                "expected n_blocks, reward_type, render_mode, width, height, on_table_z"
             )
         self.n_blocks = check_n_blocks(n_blocks)
+        self.on_table_z = check_on_table_z(on_table_z)
         self.reward_type = core.check_reward_type(reward_type)
         self.render_mode = check_render_mode(render_mode)
         self.layout: Layout = layout(self.n_blocks)
@@ -189,7 +192,7 @@ class FetchManipulateEnv(gymnasium.Env[ObsDict, np.ndarray]):
     def _observation(self) -> ObsDict:
         return {
             "observation": core.observe(self._world, self._ids)[0],
-            "achieved_goal": core.achieved_configurations(self._world, self._ids)[0],
+            "achieved_goal": core.achieved_configurations(self._world, self._ids, self.on_table_z)[0],
             "desired_goal": self._goal.copy(),
         }
 

@@ -30,7 +30,7 @@ from hme.envs.fetch_manipulate import ObsDict, action_space, observation_space
 from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene, lowered_state
 from hme.envs.render import OffscreenRenderer, check_render_mode, viewer_camera
 from hme.envs.seeding import per_env_seeds
-from hme.semantics.layout import Layout, check_n_blocks, layout
+from hme.semantics.layout import ON_TABLE_Z, Layout, check_n_blocks, check_on_table_z, layout
 
 RESET_OPTIONS = ("reset_mask", "goals")
 
@@ -48,7 +48,7 @@ class FetchManipulateVectorEnv(VectorEnv):
 
     Args:
         num_envs: number of worlds K.
-        n_blocks, reward_type, render_mode, width, height: as for ``FetchManipulateEnv``.
+        n_blocks, reward_type, render_mode, width, height, on_table_z: as for ``FetchManipulateEnv``.
         num_threads: threads of the batch's pool (default: every CPU this process may use).
         max_episode_steps: steps after a world's reset at which its ``truncations`` entry turns True
             (``make_vec`` passes the registered 200); None never truncates. Nothing resets on its own.
@@ -71,13 +71,14 @@ class FetchManipulateVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         width: int = 480,
         height: int = 480,
+        on_table_z: float = ON_TABLE_Z,
         **unknown: Any,
     ) -> None:
         if unknown:
             raise ValueError(
                 f"unknown keyword argument(s) {sorted(unknown)} for FetchManipulateVectorEnv; "
                 "expected num_envs, n_blocks, reward_type, render_mode, num_threads, max_episode_steps, "
-                "width, height"
+                "width, height, on_table_z"
             )
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -96,6 +97,7 @@ class FetchManipulateVectorEnv(VectorEnv):
 
         self.num_envs = int(num_envs)
         self.n_blocks = check_n_blocks(n_blocks)
+        self.on_table_z = check_on_table_z(on_table_z)
         self.reward_type = core.check_reward_type(reward_type)
         self.render_mode = check_render_mode(render_mode)
         self.max_episode_steps = max_episode_steps
@@ -330,7 +332,7 @@ class FetchManipulateVectorEnv(VectorEnv):
     def _observation(self) -> ObsDict:
         return {
             "observation": core.observe(self._world, self._ids),
-            "achieved_goal": core.achieved_configurations(self._world, self._ids),
+            "achieved_goal": core.achieved_configurations(self._world, self._ids, self.on_table_z),
             "desired_goal": self._goals.copy(),
         }
 

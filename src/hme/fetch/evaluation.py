@@ -19,6 +19,11 @@ The oracle evaluation (``hme eval DIR --goals oracle``) runs every goal of the o
 the agent knows once and reports ``oracle/sr`` and ``oracle/coverage`` = known oracle goals / oracle goals
 (the authors' ``evaluate_goals.py``).
 
+Success is judged with the authors' ``on_table`` threshold (0.426) even when the agent perceives with
+another (``trainer.perceived_on_table_z``): the final configurations are then recomputed from the block
+positions (``EvalSettings.judge_on_table_z``), while the policy and the planner see what they saw in
+training.
+
 All worlds of one evaluation run batched in one vector env (``20 x classes`` worlds; the oracle goals in
 chunks of ``max_worlds``).
 """
@@ -31,9 +36,11 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from hme.fetch.episodes import ActFn, PlannerSettings, Profile, plan_paths, run_rollout
+from hme.fetch.diagnostics import block_positions
+from hme.fetch.episodes import ActFn, PlannerSettings, Profile, RolloutBatch, plan_paths, run_rollout
 from hme.goals.evaluation import count_by_class, global_score_classes, sample_goals
 from hme.semantics.configuration import pack_configurations, unpack_configurations
+from hme.semantics.layout import configurations_from_positions
 
 if TYPE_CHECKING:
     from hme.agent.goal_memory import GoalMemory
@@ -57,6 +64,10 @@ class EvalSettings:
     max_worlds: int
     nontrivial_per_class: int = 40
     """Attempts per class of the skill-measuring evaluation (``sr_nontrivial``); 0 turns it off."""
+    judge_on_table_z: float | None = None
+    """None: success is judged on the configurations the agent perceives (the env's); a threshold:
+    on configurations recomputed from the block positions with that ``on_table`` threshold (the authors'
+    0.426 when the agent perceives with another, ``trainer.perceived_on_table_z``)."""
 
 
 MAX_RESAMPLES = 1000
@@ -134,8 +145,9 @@ class Evaluator:
             obs, starts = self._redraw_satisfied(env, obs, starts, goal_codes, rng, profile)
         if s.protocol == "direct":
             batch, _ = run_rollout(env, obs, act, s.direct_steps, s.stability_window, profile, self.on_step)
-            reached = batch.first_success_step > 0
-            final = np.where(reached, goal_codes, pack_configurations(batch.achieved[:, -1], check=False))
+            judged = self._judged(batch)
+            reached = (judged[:, 1:] == goal_codes[:, None]).any(axis=1)
+            final = np.where(reached, goal_codes, judged[:, -1])
             return reached, starts, final
         with profile("bookkeeping"):
             planner = PlannerSettings("graph", 0.0, 1, s.max_path_nodes)
@@ -198,12 +210,21 @@ class Evaluator:
                 profile,
                 self.on_step,
             )
-            end = pack_configurations(batch.achieved[:, -1], check=False)
+            end = self._judged(batch)[:, -1]
             final = np.where(finished, final, end)
             position += 1
             finished |= ~batch.success | (position >= lengths)
         targets = np.array([p[-1] for p in paths], dtype=np.int64)
         return final == targets, final
+
+    def _judged(self, batch: RolloutBatch) -> np.ndarray:
+        """(K, T+1) codes of a rollout's configurations as success is judged (``judge_on_table_z``)."""
+        if self.settings.judge_on_table_z is None:
+            return pack_configurations(batch.achieved, check=False)
+        positions = block_positions(batch.obs, self.n_blocks)
+        configurations = configurations_from_positions(positions, self.settings.judge_on_table_z)
+        result: np.ndarray = pack_configurations(configurations, check=False)
+        return result
 
     def evaluate_classes(
         self,

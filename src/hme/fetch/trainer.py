@@ -52,6 +52,7 @@ from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.her import goal_statistics
 from hme.seeding import FetchStream, stream_rng
+from hme.semantics.layout import ON_TABLE_Z, check_on_table_z
 from hme.train.trainer import (
     CycleCallback,
     TrainerContext,
@@ -173,6 +174,12 @@ class FetchTrainerConfig(BaseModel):
         default_factory=GoalSourceConfig,
         description="Goals of non-social episodes: known goals (GANGSTR), ACL-LP or Go-Explore (§4.2).",
     )
+    perceived_on_table_z: float | None = Field(
+        None,
+        description="Highest block centre (m) that is on_table in the configurations the agent perceives "
+        "(its inputs, rewards, goals, planner) in training and evaluation; evaluation still judges "
+        "success with the authors' 0.426 (departure from the paper, docs/gangstr.md). None: 0.426.",
+    )
     starts: StartsConfig = Field(
         default_factory=StartsConfig,
         description="Training start distribution: coplanar (paper), a block held in the gripper, a "
@@ -187,6 +194,11 @@ class FetchTrainerConfig(BaseModel):
         if isinstance(value, Mapping) and "beta" not in value:
             return {**value, "beta": math.inf}
         return value
+
+    @field_validator("perceived_on_table_z")
+    @classmethod
+    def _on_table_range(cls, value: float | None) -> float | None:
+        return None if value is None else check_on_table_z(value)
 
     @model_validator(mode="after")
     def _check_windows(self) -> FetchTrainerConfig:
@@ -377,6 +389,7 @@ class FetchTrainer:
                 s.stability_window,
                 s.eval_max_worlds,
                 s.eval_nontrivial_per_class,
+                None if s.perceived_on_table_z is None else ON_TABLE_Z,
             ),
             self._make_env,
         )
@@ -394,8 +407,10 @@ class FetchTrainer:
     def _make_env(self, worlds: int) -> Any:
         from hme.envs.vector import FetchManipulateVectorEnv
 
+        s = self.settings
+        on_table_z = ON_TABLE_Z if s.perceived_on_table_z is None else s.perceived_on_table_z
         return FetchManipulateVectorEnv(
-            worlds, n_blocks=self.settings.n_blocks, num_threads=self.settings.physics_threads
+            worlds, n_blocks=s.n_blocks, num_threads=s.physics_threads, on_table_z=on_table_z
         )
 
     # ------------------------------------------------------------------------------------ acting

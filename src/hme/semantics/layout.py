@@ -28,6 +28,22 @@ ABOVE_Z_RANGE = (0.03, 0.06)
 """Open interval of z_i - z_j for ``above(i, j)``."""
 ON_TABLE_Z = 0.426
 """A block whose centre is at most this high rests on the table (table top 0.40, half-size 0.025)."""
+ON_TABLE_Z_RANGE = (ON_TABLE_Z, 0.465)
+"""Closed interval of the ``on_table`` thresholds a world may perceive with: from the authors' value to 1 cm
+below a block stacked on a resting one (0.475), whose ``on_table`` must stay false."""
+
+
+def check_on_table_z(on_table_z: float) -> float:
+    """Return ``on_table_z`` as a float, or raise ``ValueError`` if it is outside :data:`ON_TABLE_Z_RANGE`."""
+    low, high = ON_TABLE_Z_RANGE
+    if isinstance(on_table_z, bool) or not isinstance(on_table_z, int | float | np.floating):
+        raise ValueError(f"on_table_z must be a number in [{low}, {high}] (m), got {on_table_z!r}")
+    if not low <= float(on_table_z) <= high:
+        raise ValueError(
+            f"on_table_z must be in [{low}, {high}] (m): above a resting block's centre (0.425) and below a "
+            f"stacked one's (0.475); got {on_table_z}"
+        )
+    return float(on_table_z)
 
 
 def check_n_blocks(n_blocks: int) -> int:
@@ -134,11 +150,13 @@ def _object_masks(n_blocks: int) -> np.ndarray:
     return masks
 
 
-def configurations_from_positions(positions: np.ndarray) -> np.ndarray:
+def configurations_from_positions(positions: np.ndarray, on_table_z: float = ON_TABLE_Z) -> np.ndarray:
     """Semantic configurations of block centre positions, vectorised over any batch.
 
     Args:
         positions: array of shape (..., N, 3), world coordinates of the N block centres.
+        on_table_z: highest centre (m) of a block that is ``on_table`` (the authors' 0.426 by default; a
+            trainer option may raise it, :func:`check_on_table_z` gives the range).
 
     Returns:
         int8 array of shape (..., D) with entries in {-1, +1}.
@@ -156,7 +174,7 @@ def configurations_from_positions(positions: np.ndarray) -> np.ndarray:
     xy = np.linalg.norm(upper[..., :2] - lower[..., :2], axis=-1)
     dz = upper[..., 2] - lower[..., 2]
     above = (xy < ABOVE_XY_THRESHOLD) & (dz > ABOVE_Z_RANGE[0]) & (dz < ABOVE_Z_RANGE[1])
-    on_table = positions[..., 2] <= ON_TABLE_Z
+    on_table = positions[..., 2] <= on_table_z
     truth = np.concatenate([close, above, on_table], axis=-1)
     return np.where(truth, np.int8(1), np.int8(-1))
 
