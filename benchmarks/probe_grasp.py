@@ -37,7 +37,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +108,24 @@ def copy_run(run_dir: Path, into: Path) -> dict[str, Any]:
         with open(into / "probe_metrics.csv", newline="") as handle:
             rows = list(csv.DictReader(handle))
     return {"rows": rows}
+
+
+@contextmanager
+def loaded_copy(run_dir: Path) -> Iterator[tuple[LoadedRun, list[dict[str, str]]]]:
+    """The run loaded from a temporary copy of ``run_dir`` (:func:`copy_run`), and its metrics rows."""
+    with tempfile.TemporaryDirectory(prefix="probe_") as tmp:
+        snapshot = copy_run(run_dir, Path(tmp) / "run")
+        with load_run(Path(tmp) / "run") as run:
+            yield run, snapshot["rows"]
+
+
+def spread_goals(count: int, rollouts: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """For ``rollouts`` rollouts: indices into ``count`` goals, split evenly and shuffled, and one reset
+    seed each (the same for every policy probed)."""
+    rng = np.random.default_rng(seed)
+    picks = rng.permutation(np.resize(np.arange(count), rollouts))
+    seeds = rng.integers(0, 2**31 - 1, size=rollouts)
+    return picks, seeds
 
 
 def metrics_row(rows: list[dict[str, str]], epoch: int) -> dict[str, str]:
@@ -265,85 +284,82 @@ def probe_run(
     random_cache: dict[tuple[int, int, str, float], dict[str, Any]],
 ) -> dict[str, Any]:
     """Copy, load and probe one run; returns its results."""
-    with tempfile.TemporaryDirectory(prefix="probe_grasp_") as tmp:
-        snapshot = copy_run(run_dir, Path(tmp) / "run")
-        with load_run(Path(tmp) / "run") as run:
-            trainer: Any = run.trainer
-            n_blocks = int(trainer.settings.n_blocks)
-            steps, steps_from = horizon(run)
-            on_table_z = perceived_on_table_z(run)
-            if args.steps is not None:
-                steps, steps_from = args.steps, "--steps"
-            row = metrics_row(snapshot["rows"], run.epoch)
-            info: dict[str, Any] = {
-                "run_dir": str(run_dir),
-                "checkpoint_epoch": run.epoch,
-                "metrics_epoch": int(row["epoch"]) if row else None,
-                "env_steps": int(float(row["env_steps"])) if row else None,
-                "metrics_sr_S2": float(row["sr/S2"]) if row and "sr/S2" in row else None,
-                "metrics_sr_C1": float(row["sr/C1"]) if row and "sr/C1" in row else None,
-                "n_blocks": n_blocks,
-                "steps": steps,
-                "steps_from": steps_from,
-                "eval_protocol": trainer.settings.eval_protocol,
-                "on_table_z": on_table_z,
-            }
-            name, members = stack_goals(n_blocks)
-            rng = np.random.default_rng(args.seed)
-            goals = members[rng.permutation(np.resize(np.arange(members.shape[0]), args.rollouts))]
-            upper = upper_blocks(goals, n_blocks)
-            seeds = rng.integers(0, 2**31 - 1, size=args.rollouts)
-            info["goal_class"] = name
-            envs: dict[int, FetchManipulateVectorEnv] = {}
-            agent = trainer.agent
+    with loaded_copy(run_dir) as (run, rows):
+        trainer: Any = run.trainer
+        n_blocks = int(trainer.settings.n_blocks)
+        steps, steps_from = horizon(run)
+        on_table_z = perceived_on_table_z(run)
+        if args.steps is not None:
+            steps, steps_from = args.steps, "--steps"
+        row = metrics_row(rows, run.epoch)
+        info: dict[str, Any] = {
+            "run_dir": str(run_dir),
+            "checkpoint_epoch": run.epoch,
+            "metrics_epoch": int(row["epoch"]) if row else None,
+            "env_steps": int(float(row["env_steps"])) if row else None,
+            "metrics_sr_S2": float(row["sr/S2"]) if row and "sr/S2" in row else None,
+            "metrics_sr_C1": float(row["sr/C1"]) if row and "sr/C1" in row else None,
+            "n_blocks": n_blocks,
+            "steps": steps,
+            "steps_from": steps_from,
+            "eval_protocol": trainer.settings.eval_protocol,
+            "on_table_z": on_table_z,
+        }
+        name, members = stack_goals(n_blocks)
+        picks, seeds = spread_goals(members.shape[0], args.rollouts, args.seed)
+        goals = members[picks]
+        upper = upper_blocks(goals, n_blocks)
+        info["goal_class"] = name
+        envs: dict[int, FetchManipulateVectorEnv] = {}
+        agent = trainer.agent
 
-            def reseed_agent(offset: int) -> None:
-                generator = getattr(agent, "generator", None)
-                if generator is not None:
-                    generator.manual_seed(args.seed + offset)
-                torch.manual_seed(args.seed + offset)
+        def reseed_agent(offset: int) -> None:
+            generator = getattr(agent, "generator", None)
+            if generator is not None:
+                generator.manual_seed(args.seed + offset)
+            torch.manual_seed(args.seed + offset)
 
-            acts: dict[str, ActFn] = {
-                "deterministic": trainer.act_deterministic,
-                "stochastic": trainer.act,
-            }
-            results: dict[str, dict[str, Any]] = {}
-            try:
-                for policy in POLICIES:
-                    for start in start_names(args.starts, args.grasp_heights):
-                        began = time.perf_counter()
-                        key = (n_blocks, steps, start, on_table_z)
-                        if policy == "random" and key in random_cache:
-                            results[f"{policy}/{start}"] = random_cache[key]
-                            print(f"  {run_dir.name}: {policy}/{start} (reused)", flush=True)
-                            continue
-                        act = random_act(args.seed + 1) if policy == "random" else acts[policy]
-                        numbers = run_batches(
-                            act,
-                            goals,
-                            upper,
-                            seeds,
-                            start,
-                            steps,
-                            n_blocks,
-                            args.worlds,
-                            envs,
-                            reseed_agent if policy == "stochastic" else None,
-                            on_table_z,
-                        )
-                        results[f"{policy}/{start}"] = numbers
-                        if policy == "random":
-                            random_cache[key] = numbers
-                        print(
-                            f"  {run_dir.name}: {policy}/{start}: approach {numbers['approach']:.2f} "
-                            f"open {numbers['open_near']:.2f} hold {numbers['ever_hold']:.2f} "
-                            f"lift {numbers['lift']:.2f} goal {numbers['end_goal']:.2f} "
-                            f"({time.perf_counter() - began:.0f} s)",
-                            flush=True,
-                        )
-            finally:
-                for env in envs.values():
-                    env.close()
+        acts: dict[str, ActFn] = {
+            "deterministic": trainer.act_deterministic,
+            "stochastic": trainer.act,
+        }
+        results: dict[str, dict[str, Any]] = {}
+        try:
+            for policy in POLICIES:
+                for start in start_names(args.starts, args.grasp_heights):
+                    began = time.perf_counter()
+                    key = (n_blocks, steps, start, on_table_z)
+                    if policy == "random" and key in random_cache:
+                        results[f"{policy}/{start}"] = random_cache[key]
+                        print(f"  {run_dir.name}: {policy}/{start} (reused)", flush=True)
+                        continue
+                    act = random_act(args.seed + 1) if policy == "random" else acts[policy]
+                    numbers = run_batches(
+                        act,
+                        goals,
+                        upper,
+                        seeds,
+                        start,
+                        steps,
+                        n_blocks,
+                        args.worlds,
+                        envs,
+                        reseed_agent if policy == "stochastic" else None,
+                        on_table_z,
+                    )
+                    results[f"{policy}/{start}"] = numbers
+                    if policy == "random":
+                        random_cache[key] = numbers
+                    print(
+                        f"  {run_dir.name}: {policy}/{start}: approach {numbers['approach']:.2f} "
+                        f"open {numbers['open_near']:.2f} hold {numbers['ever_hold']:.2f} "
+                        f"lift {numbers['lift']:.2f} goal {numbers['end_goal']:.2f} "
+                        f"({time.perf_counter() - began:.0f} s)",
+                        flush=True,
+                    )
+        finally:
+            for env in envs.values():
+                env.close()
     return {**info, "results": results}
 
 
@@ -359,6 +375,14 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("median_min_xy_dist", "med min xy d (m)"),
     ("median_min_grip_height", "med min grip h (m)"),
 )
+
+
+def table_header(keys: list[str], numbers: list[str]) -> list[str]:
+    """The two header lines of a Markdown table: ``keys`` columns left-aligned, ``numbers`` right-aligned."""
+    return [
+        "| " + " | ".join([*keys, *numbers]) + " |",
+        "|" + "---|" * len(keys) + "---:|" * len(numbers),
+    ]
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -390,8 +414,7 @@ def markdown(report: dict[str, Any]) -> str:
             f"epoch {run['metrics_epoch']}: sr/S2 {run['metrics_sr_S2']}, sr/C1 {run['metrics_sr_C1']}); "
             f"{run['steps']} steps per rollout ({run['steps_from']}).",
             "",
-            "| policy | start | " + " | ".join(label for _, label in COLUMNS) + " |",
-            "|---|---|" + "---:|" * len(COLUMNS),
+            *table_header(["policy", "start"], [label for _, label in COLUMNS]),
         ]
         for key, numbers in run["results"].items():
             policy, start = key.split("/")

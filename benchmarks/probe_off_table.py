@@ -21,7 +21,6 @@ import argparse
 import itertools
 import json
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -29,20 +28,21 @@ from typing import Any
 import numpy as np
 import torch
 
-from hme.api import load_run
 from hme.envs.fetch_scene import BLOCK_REST_Z
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import LIFT_HEIGHT, block_positions, held_blocks
 from hme.semantics.layout import layout
 from probe_grasp import (
     ActFn,
-    copy_run,
     git_commit,
     horizon,
+    loaded_copy,
     metrics_row,
     perceived_on_table_z,
     random_act,
     rollout,
+    spread_goals,
+    table_header,
 )
 
 POLICIES = ("deterministic", "stochastic", "random")
@@ -94,50 +94,44 @@ def probe_run(
     run_dir: Path, args: argparse.Namespace, random_cache: dict[tuple[int, float], dict[str, Any]]
 ) -> dict[str, Any]:
     """Copy, load and probe one run."""
-    with tempfile.TemporaryDirectory(prefix="probe_off_table_") as tmp:
-        snapshot = copy_run(run_dir, Path(tmp) / "run")
-        with load_run(Path(tmp) / "run") as run:
-            trainer: Any = run.trainer
-            n_blocks = int(trainer.settings.n_blocks)
-            steps, steps_from = horizon(run)
-            row = metrics_row(snapshot["rows"], run.epoch)
-            members, owners = off_table_goals(n_blocks)
-            rng = np.random.default_rng(args.seed)
-            pick = rng.permutation(np.resize(np.arange(members.shape[0]), args.rollouts))
-            goals, blocks = members[pick], owners[pick]
-            seeds = rng.integers(0, 2**31 - 1, size=args.rollouts)
-            on_table_z = perceived_on_table_z(run)
-            env = FetchManipulateVectorEnv(
-                args.rollouts, n_blocks=n_blocks, num_threads=1, on_table_z=on_table_z
-            )
-            acts: dict[str, ActFn] = {"deterministic": trainer.act_deterministic, "stochastic": trainer.act}
-            results: dict[str, Any] = {}
-            try:
-                for policy in POLICIES:
-                    began = time.perf_counter()
-                    if policy == "random" and (n_blocks, on_table_z) in random_cache:
-                        results[policy] = random_cache[(n_blocks, on_table_z)]
-                        continue
-                    if policy == "stochastic":
-                        torch.manual_seed(args.seed)
-                        generator = getattr(trainer.agent, "generator", None)
-                        if generator is not None:
-                            generator.manual_seed(args.seed)
-                    act = random_act(args.seed + 1) if policy == "random" else acts[policy]
-                    none = np.zeros(0, dtype=np.int64)
-                    observations, achieved, _ = rollout(env, act, goals, none, seeds, "coplanar", steps)
-                    results[policy] = summarise(observations, achieved, goals, blocks, n_blocks)
-                    if policy == "random":
-                        random_cache[(n_blocks, on_table_z)] = results[policy]
-                    numbers = results[policy]
-                    print(
-                        f"  {run_dir.name}: {policy}: goal {numbers['end_goal']:.2f} (lifted "
-                        f"{numbers['end_goal_lifted']:.2f}, low {numbers['end_goal_low']:.2f}) "
-                        f"({time.perf_counter() - began:.0f} s)",
-                        flush=True,
-                    )
-            finally:
-                env.close()
+    with loaded_copy(run_dir) as (run, rows):
+        trainer: Any = run.trainer
+        n_blocks = int(trainer.settings.n_blocks)
+        steps, steps_from = horizon(run)
+        row = metrics_row(rows, run.epoch)
+        members, owners = off_table_goals(n_blocks)
+        picks, seeds = spread_goals(members.shape[0], args.rollouts, args.seed)
+        goals, blocks = members[picks], owners[picks]
+        on_table_z = perceived_on_table_z(run)
+        env = FetchManipulateVectorEnv(args.rollouts, n_blocks=n_blocks, num_threads=1, on_table_z=on_table_z)
+        acts: dict[str, ActFn] = {"deterministic": trainer.act_deterministic, "stochastic": trainer.act}
+        results: dict[str, Any] = {}
+        try:
+            for policy in POLICIES:
+                began = time.perf_counter()
+                if policy == "random" and (n_blocks, on_table_z) in random_cache:
+                    results[policy] = random_cache[(n_blocks, on_table_z)]
+                    continue
+                if policy == "stochastic":
+                    torch.manual_seed(args.seed)
+                    generator = getattr(trainer.agent, "generator", None)
+                    if generator is not None:
+                        generator.manual_seed(args.seed)
+                act = random_act(args.seed + 1) if policy == "random" else acts[policy]
+                none = np.zeros(0, dtype=np.int64)
+                observations, achieved, _ = rollout(env, act, goals, none, seeds, "coplanar", steps)
+                results[policy] = summarise(observations, achieved, goals, blocks, n_blocks)
+                if policy == "random":
+                    random_cache[(n_blocks, on_table_z)] = results[policy]
+                numbers = results[policy]
+                print(
+                    f"  {run_dir.name}: {policy}: goal {numbers['end_goal']:.2f} (lifted "
+                    f"{numbers['end_goal_lifted']:.2f}, low {numbers['end_goal_low']:.2f}) "
+                    f"({time.perf_counter() - began:.0f} s)",
+                    flush=True,
+                )
+        finally:
+            env.close()
     return {
         "run_dir": str(run_dir),
         "checkpoint_epoch": run.epoch,
@@ -190,8 +184,7 @@ def markdown(report: dict[str, Any]) -> str:
             f"rollout ({run['steps_from']}); goal codes {run['goal_codes']}; the goal is reached as the "
             f"agent perceives it (`on_table` up to {run['on_table_z']} m).",
             "",
-            "| policy | " + " | ".join(label for _, label in COLUMNS) + " |",
-            "|---|" + "---:|" * len(COLUMNS),
+            *table_header(["policy"], [label for _, label in COLUMNS]),
         ]
         for policy, numbers in run["results"].items():
             cells = [f"{numbers[key]:.3f}" for key, _ in COLUMNS]
