@@ -344,6 +344,18 @@ def test_eval_says_where_it_wrote_and_whether_it_equals_the_row(tmp_path: Path) 
     assert "global_sr: " in differs.stdout and "(row 0.123)" in differs.stdout
 
 
+def test_row_differences_compare_metrics_but_not_timings(tmp_path: Path) -> None:
+    """A re-evaluation never takes the same wall time as the run's own: profile/* is not a difference."""
+    from hme.train.runner import row_differences
+
+    (tmp_path / "metrics.csv").write_text("epoch,global_sr,profile/evaluation\n3,0.5,11.0\n")
+    assert row_differences(tmp_path, 3, {"global_sr": 0.5, "profile/evaluation": 23.0}) == []
+    assert row_differences(tmp_path, 3, {"global_sr": 0.25, "profile/evaluation": 11.0}) == [
+        "global_sr: 0.25 (row 0.5)"
+    ]
+    assert row_differences(tmp_path, 4, {"global_sr": 0.5}) is None
+
+
 def test_eval_checkpoint_errors_are_short_and_usage_errors_exit_2(tmp_path: Path) -> None:
     import hme.cli.train_commands  # noqa: F401  (registers the commands)
     from hme.cli.app import app

@@ -201,6 +201,7 @@ def evaluate(
     and goals, drawn from the run seed and the epoch) and says whether it does; --seed S draws fresh ones.
     """
     from hme.train.runner import evaluate_run, row_differences
+    from hme.train.trainer import PROFILE_PREFIX
 
     options = _parse_options(option or [])
     if goals is not None:
@@ -217,14 +218,16 @@ def evaluate(
         typer.echo(f"not compared with the run's row of epoch {epoch}: the options change the evaluation")
         return
     differences = row_differences(run_dir, epoch, result["metrics"])
+    compared = [key for key in result["metrics"] if not key.startswith(PROFILE_PREFIX)]
+    timings = "" if len(compared) == len(result["metrics"]) else ", timings not compared"
     if differences is None:
         typer.echo(f"the run's metrics.csv has no row of epoch {epoch} to compare with")
     elif not differences:
-        typer.echo(f"equals the run's metrics.csv row of epoch {epoch} ({len(result['metrics'])} metrics)")
+        typer.echo(f"equals the run's metrics.csv row of epoch {epoch} ({len(compared)} metrics{timings})")
     else:
         typer.echo(
             f"differs from the run's metrics.csv row of epoch {epoch} in {len(differences)} of "
-            f"{len(result['metrics'])} metrics (another machine type, other library versions or changed "
+            f"{len(compared)} metrics{timings} (another machine type, other library versions or changed "
             f"code give other numbers): {'; '.join(differences)}"
         )
 

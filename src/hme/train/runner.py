@@ -45,6 +45,7 @@ from hme.train.run_dir import (
 )
 from hme.train.trainer import (
     EVAL_CONTEXT_OPTIONS,
+    PROFILE_PREFIX,
     REQUIRED_TRAIN_KEYS,
     Trainer,
     TrainerContext,
@@ -632,7 +633,8 @@ def evaluate_run(
 def row_differences(run_dir: Path, epoch: int, metrics: Mapping[str, Any]) -> list[str] | None:
     """How ``metrics`` (an evaluation of the epoch-``epoch`` checkpoint) differ from the run's own
     ``metrics.csv`` row of that epoch: ``key: evaluated (row value)`` per differing metric, [] when every
-    metric is equal (NaN equals NaN), None when the run has no row for that epoch."""
+    metric is equal (NaN equals NaN), None when the run has no row for that epoch. Timings
+    (``profile/*``, wall seconds) are not compared: no two passes take the same time."""
     from hme.train.run_dir import read_metrics
 
     found = [row for row in read_metrics(Path(run_dir)) if row.get("epoch") == epoch]
@@ -641,6 +643,8 @@ def row_differences(run_dir: Path, epoch: int, metrics: Mapping[str, Any]) -> li
     row = found[-1]
     differences = []
     for key, value in metrics.items():
+        if key.startswith(PROFILE_PREFIX):
+            continue
         stored = row.get(key)
         if stored is None:
             differences.append(f"{key}: {value!r} (no such column)")
