@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from hme.fetch.diagnostics import block_positions
-from hme.fetch.episodes import ActFn, PlannerSettings, Profile, RolloutBatch, plan_paths, run_rollout
+from hme.fetch.episodes import ActFn, PlannerSettings, Profile, plan_paths, run_rollout
 from hme.goals.evaluation import count_by_class, global_score_classes, sample_goals
 from hme.semantics.configuration import pack_configurations, unpack_configurations
 from hme.semantics.layout import configurations_from_positions
@@ -145,7 +145,7 @@ class Evaluator:
             obs, starts = self._redraw_satisfied(env, obs, starts, goal_codes, rng, profile)
         if s.protocol == "direct":
             batch, _ = run_rollout(env, obs, act, s.direct_steps, s.stability_window, profile, self.on_step)
-            judged = self._judged(batch)
+            judged = self._judged(batch.obs, batch.achieved)
             reached = (judged[:, 1:] == goal_codes[:, None]).any(axis=1)
             final = np.where(reached, goal_codes, judged[:, -1])
             return reached, starts, final
@@ -210,18 +210,19 @@ class Evaluator:
                 profile,
                 self.on_step,
             )
-            end = self._judged(batch)[:, -1]
+            end = self._judged(batch.obs[:, -1], batch.achieved[:, -1])
             final = np.where(finished, final, end)
             position += 1
             finished |= ~batch.success | (position >= lengths)
         targets = np.array([p[-1] for p in paths], dtype=np.int64)
         return final == targets, final
 
-    def _judged(self, batch: RolloutBatch) -> np.ndarray:
-        """(K, T+1) codes of a rollout's configurations as success is judged (``judge_on_table_z``)."""
+    def _judged(self, observations: np.ndarray, achieved: np.ndarray) -> np.ndarray:
+        """Codes (shape ``achieved.shape[:-1]``) of the configurations of ``observations`` as success is
+        judged: the perceived ``achieved`` ones, or recomputed with ``judge_on_table_z``."""
         if self.settings.judge_on_table_z is None:
-            return pack_configurations(batch.achieved, check=False)
-        positions = block_positions(batch.obs, self.n_blocks)
+            return pack_configurations(achieved, check=False)
+        positions = block_positions(observations, self.n_blocks)
         configurations = configurations_from_positions(positions, self.settings.judge_on_table_z)
         result: np.ndarray = pack_configurations(configurations, check=False)
         return result
