@@ -461,6 +461,23 @@ def git_commit() -> str:
     return done.stdout.strip()
 
 
+def write_report(
+    script: str,
+    argv: list[str] | None,
+    fields: dict[str, Any],
+    runs: list[dict[str, Any]],
+    out: Path,
+    markdown: Callable[[dict[str, Any]], str],
+) -> None:
+    """``out``.json and ``out``.md of a probe: the command that ran it, this commit, ``fields``, the runs."""
+    command = f"python benchmarks/{script} " + " ".join(sys.argv[1:] if argv is None else argv)
+    report = {"command": command, "commit": git_commit(), **fields, "runs": runs}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
+    out.with_suffix(".md").write_text(markdown(report))
+    print(f"wrote {out.with_suffix('.md')}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments, probe every run, write the JSON and Markdown reports."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

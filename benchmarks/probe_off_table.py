@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -34,7 +32,6 @@ from hme.fetch.diagnostics import LIFT_HEIGHT, block_positions, held_blocks
 from hme.semantics.layout import layout
 from probe_grasp import (
     ActFn,
-    git_commit,
     horizon,
     loaded_copy,
     metrics_row,
@@ -43,6 +40,7 @@ from probe_grasp import (
     rollout,
     spread_goals,
     table_header,
+    write_report,
 )
 
 POLICIES = ("deterministic", "stochastic", "random")
@@ -207,18 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     random_cache: dict[tuple[int, float], dict[str, Any]] = {}
     runs = [probe_run(run_dir, args, random_cache) for run_dir in args.run_dirs]
-    command = "python benchmarks/probe_off_table.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = {
-        "command": command,
-        "commit": git_commit(),
-        "seed": args.seed,
-        "rollouts": args.rollouts,
-        "runs": runs,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
-    args.out.with_suffix(".md").write_text(markdown(report))
-    print(f"wrote {args.out.with_suffix('.md')}")
+    fields = {"seed": args.seed, "rollouts": args.rollouts}
+    write_report("probe_off_table.py", argv, fields, runs, args.out, markdown)
     return 0
 
 

@@ -17,8 +17,6 @@ Writes ``PREFIX.json`` and ``PREFIX.md``.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -28,7 +26,7 @@ import torch
 
 from hme.fetch.trainer import stratified_rollouts
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify
-from probe_grasp import git_commit, loaded_copy, metrics_row, table_header
+from probe_grasp import loaded_copy, metrics_row, table_header, write_report
 
 DRAWS = ("uniform", "stratified")
 
@@ -193,18 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--batch-size must be 0 (the run's) or positive, got {args.batch_size}")
     torch.set_num_threads(1)
     runs = [probe_run(run_dir, args) for run_dir in args.run_dirs]
-    command = "python benchmarks/probe_replay.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = {
-        "command": command,
-        "commit": git_commit(),
-        "seed": args.seed,
-        "batches": args.batches,
-        "runs": runs,
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
-    args.out.with_suffix(".md").write_text(markdown(report))
-    print(f"wrote {args.out.with_suffix('.md')}")
+    fields = {"seed": args.seed, "batches": args.batches}
+    write_report("probe_replay.py", argv, fields, runs, args.out, markdown)
     return 0
 
 
