@@ -24,8 +24,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from hme.fetch.diagnostics import positives_by_class
 from hme.fetch.trainer import stratified_rollouts
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify
+from hme.rl.her import goal_statistics
 from probe_grasp import loaded_copy, metrics_row, table_header, write_report
 
 DRAWS = ("uniform", "stratified")
@@ -67,6 +69,7 @@ def batch_contents(
     else:
         sampler.rollouts = None
     rng = np.random.default_rng(seed)
+    n_blocks = int(trainer.settings.n_blocks)
     labels = (*names, "none")
     share = np.zeros(len(labels))
     positives = np.zeros(len(labels))
@@ -76,11 +79,11 @@ def batch_contents(
             batch = sampler.sample(trainer.replay, batch_size, rng)
             goal_class = class_ids(batch.goal, names)
             final_class = class_ids(batch.final_achieved, names)
-            reached = (batch.next_achieved == batch.goal).all(axis=1) & ~(batch.achieved == batch.goal).all(
-                axis=1
-            )
+            by_class = positives_by_class(batch.achieved, batch.next_achieved, batch.goal, n_blocks)
+            in_class = [by_class[f"her/positives_per_batch/{name}"] for name in names]
+            unclassed = goal_statistics(batch)["her/positives_per_batch"] - sum(in_class)
             share += np.bincount(goal_class, minlength=len(labels)) / batch_size
-            positives += np.bincount(goal_class, weights=reached, minlength=len(labels))
+            positives += np.array([*in_class, unclassed])
             ended += np.bincount(final_class, minlength=len(labels)) / batch_size
     finally:
         sampler.rollouts = saved

@@ -22,9 +22,11 @@ from hme.config.run import ConfigError
 from hme.envs.fetch_manipulate import FetchManipulateEnv
 from hme.envs.scripted import run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
-from hme.fetch.diagnostics import block_positions, held_blocks, lifted, tilted
+from hme.fetch.diagnostics import block_positions, held_blocks, lifted, positives_by_class, tilted
 from hme.fetch.discoveries import read_discoveries
 from hme.fetch.starts import BELOW, COPLANAR, GRASP, HELD, STACK, StartSampler, StartsConfig
+from hme.goals.evaluation import evaluation_classes
+from hme.semantics.layout import layout
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 
@@ -340,6 +342,27 @@ def test_a_block_tilted_on_the_table_counts_as_a_flip_and_a_flat_one_does_not() 
     assert tilted(obs["observation"][:, None], obs["achieved_goal"][:, None], 2).tolist() == [True, False]
 
 
+def test_positives_are_counted_by_the_class_of_the_goal_they_reach() -> None:
+    """A transition counts for its goal's class when it reaches the goal at its step, not if held before."""
+    lay = layout(2)
+    apart = -np.ones(lay.dim, dtype=np.float32)
+    apart[lay.dim - 2 :] = 1.0  # both on the table, far apart
+    lifted_alone = apart.copy()
+    lifted_alone[lay.dim - 2] = -1.0  # block 0 off the table: no evaluation class
+    classes = evaluation_classes(2)
+    c1, s2 = classes["C1"][0].astype(np.float32), classes["S2"][0].astype(np.float32)
+    achieved = np.stack([apart, apart, s2, apart, apart, apart])
+    next_achieved = np.stack([s2, c1, s2, apart, lifted_alone, s2])
+    goal = np.stack([s2, c1, s2, s2, lifted_alone, classes["S2"][1].astype(np.float32)])
+    assert positives_by_class(achieved, next_achieved, goal, 2) == {
+        "her/positives_per_batch/C1": 1.0,
+        "her/positives_per_batch/S2": 1.0,
+    }
+    assert set(positives_by_class(achieved[:0], next_achieved[:0], goal[:0], 3)) == {
+        f"her/positives_per_batch/{name}" for name in evaluation_classes(3)
+    }
+
+
 def _starts_config(epochs: int, *extra: str):
     starts = (
         "trainer.starts.held=0.3",
@@ -381,9 +404,13 @@ def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) 
         "lift_rate/grasp",
         "tilt_rate/stack",
         "train_rollouts/held/S2",
+        "her/positives_per_batch/C1",
+        "her/positives_per_batch/S2",
     )
     for column in columns:
         assert column in last
+    by_class = last["her/positives_per_batch/C1"] + last["her/positives_per_batch/S2"]
+    assert 0 <= by_class <= last["her/positives_per_batch"] + 1e-9
     starts = {d.start for d in read_discoveries(whole.paths.root)}
     assert starts <= {"coplanar", "held", "stack", "below", "grasp"} and starts - {"coplanar"}
 

@@ -10,6 +10,11 @@ Per epoch and training start type (:mod:`hme.fetch.starts`):
 * ``train_sr/<start>/<class>``: success of the rollouts whose (sub-)goal is in a class that needs a block
   lifted (S2, S3, P3, ...), by start type (``train_rollouts/<start>/<class>`` counts them).
 
+and per epoch of SAC updates, ``her/positives_per_batch/<class>`` (:func:`positives_by_class`): the
+transitions of a sampled batch that reach a relabelled goal of each evaluation class at their step, what
+hindsight gives the learner to learn a class from (a stack is 1–3 % of plain replay's goals in the lifting
+runs).
+
 Whether a block is held is judged geometrically, so that it is cheap on every rollout: its centre within
 :data:`GRIP_RADIUS` of the grip site and the fingers closed on it (their summed openings within
 :data:`FINGER_TOLERANCE` of a block's width). A test checks it against MuJoCo's contacts of
@@ -75,6 +80,21 @@ def tilted(observations: np.ndarray, achieved: np.ndarray, n_blocks: int) -> np.
     spurious = off_table & low & ~on_block & ~held_blocks(observations, n_blocks)
     result: np.ndarray = spurious.any(axis=(1, 2))
     return result
+
+
+def positives_by_class(
+    achieved: np.ndarray, next_achieved: np.ndarray, goal: np.ndarray, n_blocks: int
+) -> dict[str, float]:
+    """``her/positives_per_batch/<class>`` of one batch of (B, D) configurations before and after each step
+    and (B, D) relabelled goals: the transitions whose goal, of that class, holds after the step and not
+    before it, for every class that exists with ``n_blocks`` blocks."""
+    reached = (next_achieved == goal).all(axis=1) & ~(achieved == goal).all(axis=1)
+    ids = classify_codes(pack_configurations(goal[reached], check=False), n_blocks).astype(np.int64)
+    counts = np.bincount(ids[ids >= 0], minlength=len(CLASS_NAMES))
+    return {
+        f"her/positives_per_batch/{name}": float(counts[CLASS_NAMES.index(name)])
+        for name in class_names(n_blocks)
+    }
 
 
 class LiftDiagnostics:

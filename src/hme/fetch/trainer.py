@@ -43,6 +43,7 @@ from hme.agent.competence import CompetenceConfig
 from hme.agent.learning_progress import ActiveQueryConfig
 from hme.config.run import RunConfig
 from hme.fetch.cycles import ActFn, CycleLoop, SequentialLoop, StoreFn
+from hme.fetch.diagnostics import positives_by_class
 from hme.fetch.discoveries import WARMUP, DiscoveryLog
 from hme.fetch.episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.fetch.evaluation import EVAL_OPTIONS, EvalSettings, Evaluator
@@ -527,9 +528,11 @@ class FetchTrainer:
         """The cycle's SAC updates on HER-relabelled batches of the replay."""
         with self.profile("updates"):
             update = self._updater(self.settings.updates_per_cycle)
+            n_blocks = self.settings.n_blocks
             for _ in range(self.settings.updates_per_cycle):
                 batch = self.sampler.sample(self.replay, self.agent.config.batch_size, self.her_rng)
                 stats = goal_statistics(batch)
+                stats.update(positives_by_class(batch.achieved, batch.next_achieved, batch.goal, n_blocks))
                 for key, value in (*update(batch).items(), *stats.items()):
                     self._losses.setdefault(key, []).append(value)
                 self.counters["updates"] += 1
