@@ -144,14 +144,14 @@ def rollout(
     seeds: np.ndarray,
     start: str,
     steps: int,
-) -> tuple[np.ndarray, np.ndarray, int]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One batched rollout of ``env.num_envs`` worlds from ``start`` starts; returns (K, T+1, O)
-    observations, (K, T+1, D) configurations and the number of below or grasp starts left coplanar
-    (crowded)."""
+    observations, (K, T+1, D) configurations and (K,) whether each world's below or grasp start was left
+    coplanar (crowded: another block in the way)."""
     k = env.num_envs
     obs, _ = env.reset(seed=seeds, options={"goals": goals})
     none, no_stack = np.zeros(0, dtype=np.int64), np.zeros((0, env.n_blocks), dtype=np.int64)
-    crowded = 0
+    crowded = np.zeros(k, dtype=bool)
     kind, height = parse_start(start)
     if kind == "held":
         obs = env.arrange_starts(np.arange(k), upper, none, no_stack)
@@ -160,7 +160,8 @@ def rollout(
         others = env.blocks_under_gripper(rows) if kind == "below" else env.blocks_in_open_fingers(rows)
         others[rows, upper] = False
         free = np.flatnonzero(~others.any(axis=1))
-        crowded = k - free.size
+        crowded[rows] = True
+        crowded[free] = False
         placed: dict[str, np.ndarray] = {f"{kind}_rows": free, f"{kind}_blocks": upper[free]}
         if kind == "grasp":
             placed["grasp_heights"] = np.full(free.size, height)
@@ -234,7 +235,7 @@ def run_batches(
 ) -> dict[str, Any]:
     """All rollouts in batches of at most ``worlds`` worlds (perceiving ``on_table`` up to ``on_table_z``);
     summarised together."""
-    parts: list[tuple[np.ndarray, np.ndarray, int]] = []
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for first in range(0, goals.shape[0], worlds):
         end = min(first + worlds, goals.shape[0])
         size = end - first
@@ -249,7 +250,10 @@ def run_batches(
         )
     observations = np.concatenate([p[0] for p in parts])
     achieved = np.concatenate([p[1] for p in parts])
-    return {**summarise(observations, achieved, goals, upper, n_blocks), "crowded": sum(p[2] for p in parts)}
+    return {
+        **summarise(observations, achieved, goals, upper, n_blocks),
+        "crowded": int(sum(p[2].sum() for p in parts)),
+    }
 
 
 def horizon(run: LoadedRun) -> tuple[int, str]:
