@@ -15,9 +15,10 @@ does with the gripper (its mean and the share of worlds where it closes). No phy
 start for the Q values, and no training random number is drawn. Then the deterministic policy acts for
 ``--trace-steps`` steps from the same states: per step, the mean gripper and vertical components of its
 actions, the fingers' summed opening, the shares of worlds whose fingers are at the block's width (within
-3 mm), whose grip site is within 2 cm of the goal's upper block, that hold it (both: the lifting
-diagnostic's test) and that have it 2 cm or more above rest (raised, held or not), and its mean rise, to
-see what follows the first close. Writes ``PREFIX.json`` and ``PREFIX.md``.
+3 mm), whose two fingers both touch the goal's upper block (MuJoCo's contacts), that hold it by the
+lifting diagnostic's geometric test (``held_blocks``) and where that test agrees with the contacts, and
+that have the block 2 cm or more above rest (raised, held or not), and its mean rise, to see what follows
+the first close. Writes ``PREFIX.json`` and ``PREFIX.md``.
 """
 
 from __future__ import annotations
@@ -27,12 +28,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import torch
 
 from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z
 from hme.envs.vector import FetchManipulateVectorEnv
-from hme.fetch.diagnostics import FINGER_TOLERANCE, GRIP_RADIUS, LIFT_HEIGHT, block_positions, held_blocks
+from hme.fetch.diagnostics import FINGER_TOLERANCE, LIFT_HEIGHT, block_positions, finger_contacts, held_blocks
 from probe_grasp import (
     loaded_copy,
     metrics_row,
@@ -84,6 +86,16 @@ def gripper_values(
     }
 
 
+def contacts_now(env: FetchManipulateVectorEnv, data: mujoco.MjData, upper: np.ndarray) -> np.ndarray:
+    """(K,) whether both fingers touch each world's ``upper`` block now (MuJoCo's contacts)."""
+    touching = np.zeros(env.num_envs, dtype=bool)
+    for k in range(env.num_envs):
+        env.batch.get_data(k, data)
+        mujoco.mj_forward(env.model, data)
+        touching[k] = finger_contacts(env.model, data, env.n_blocks)[upper[k]]
+    return touching
+
+
 def trace(
     env: FetchManipulateVectorEnv,
     act: Any,
@@ -95,31 +107,35 @@ def trace(
 ) -> dict[str, list[float]]:
     """Per step of a deterministic rollout, means over the worlds left in ``start``'s state (not crowded)."""
     actions: list[np.ndarray] = []
+    touching: list[np.ndarray] = []
+    data = mujoco.MjData(env.model)
 
     def recording(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        touching.append(contacts_now(env, data, upper))
         action = np.asarray(act(obs, achieved, goal))
         actions.append(action)
         return action
 
     observations, _, crowded = rollout(env, recording, goals, upper, seeds, start, steps)
+    touching.append(contacts_now(env, data, upper))
     placed = np.flatnonzero(~crowded)
     n_blocks = env.n_blocks
     worlds = observations[placed]
     rows = np.arange(placed.size)
-    held = held_blocks(worlds, n_blocks)[:, :, :][rows, :, upper[placed]]  # (P, T+1)
-    centre = block_positions(worlds, n_blocks)[rows, :, upper[placed]]  # (P, T+1, 3)
-    rise = centre[..., 2] - BLOCK_REST_Z
+    held = held_blocks(worlds, n_blocks)[rows, :, upper[placed]]  # (P, T+1)
+    rise = block_positions(worlds, n_blocks)[rows, :, upper[placed], 2] - BLOCK_REST_Z
     fingers = worlds[:, :, 3:5].sum(axis=-1)
-    near = np.linalg.norm(centre - worlds[:, :, :3], axis=-1) <= GRIP_RADIUS
     width = np.abs(fingers - 2.0 * BLOCK_HALF_SIZE) <= FINGER_TOLERANCE
+    contact = np.stack(touching, axis=1)[placed]  # (P, T+1)
     taken = np.stack(actions, axis=1)[placed]  # (P, T, 4)
     return {
         "gripper_action": [float(v) for v in taken[..., 3].mean(axis=0)],
         "z_action": [float(v) for v in taken[..., 2].mean(axis=0)],
         "fingers": [float(v) for v in fingers.mean(axis=0)],
         "fingers_at_width": [float(v) for v in width.mean(axis=0)],
-        "near_grip": [float(v) for v in near.mean(axis=0)],
+        "contacts": [float(v) for v in contact.mean(axis=0)],
         "held": [float(v) for v in held.mean(axis=0)],
+        "held_agrees": [float(v) for v in (held == contact).mean(axis=0)],
         "raised": [float(v) for v in (rise >= LIFT_HEIGHT).mean(axis=0)],
         "rise": [float(v) for v in rise.mean(axis=0)],
     }
@@ -238,8 +254,9 @@ def markdown(report: dict[str, Any]) -> str:
                         "z action",
                         "fingers (m)",
                         "at width",
-                        "near grip",
-                        "held",
+                        "both fingers touch",
+                        "held (test)",
+                        "test agrees",
                         "raised",
                         "rise (m)",
                     ],
@@ -249,7 +266,8 @@ def markdown(report: dict[str, Any]) -> str:
                 lines.append(
                     f"| {t} | {n['trace']['gripper_action'][t]:+.2f} | {n['trace']['z_action'][t]:+.2f} "
                     f"| {n['trace']['fingers'][t + 1]:.4f} | {n['trace']['fingers_at_width'][t + 1]:.2f} "
-                    f"| {n['trace']['near_grip'][t + 1]:.2f} | {n['trace']['held'][t + 1]:.2f} "
+                    f"| {n['trace']['contacts'][t + 1]:.2f} | {n['trace']['held'][t + 1]:.2f} "
+                    f"| {n['trace']['held_agrees'][t + 1]:.2f} "
                     f"| {n['trace']['raised'][t + 1]:.2f} | {n['trace']['rise'][t + 1]:+.4f} |"
                 )
     return "\n".join(lines) + "\n"

@@ -20,9 +20,17 @@ from fetch_settings import SMALL_FETCH, comparable_rows, run_whole_and_split
 from hme.config.presets import resolve
 from hme.config.run import ConfigError
 from hme.envs.fetch_manipulate import FetchManipulateEnv
+from hme.envs.fetch_scene import BLOCK_REST_Z
 from hme.envs.scripted import run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
-from hme.fetch.diagnostics import block_positions, held_blocks, lifted, positives_by_class, tilted
+from hme.fetch.diagnostics import (
+    block_positions,
+    finger_contacts,
+    held_blocks,
+    lifted,
+    positives_by_class,
+    tilted,
+)
 from hme.fetch.discoveries import read_discoveries
 from hme.fetch.starts import BELOW, COPLANAR, GRASP, HELD, STACK, StartSampler, StartsConfig
 from hme.goals.evaluation import evaluation_classes
@@ -49,23 +57,6 @@ def _deepest_penetration(env: FetchManipulateVectorEnv) -> float:
         mujoco.mj_forward(env.model, data)
         worst = min([worst, *(float(c.dist) for c in data.contact[: data.ncon])])
     return worst
-
-
-def _finger_contacts(model: mujoco.MjModel, data: mujoco.MjData, n_blocks: int) -> np.ndarray:
-    """(N,) whether each block touches both finger geoms (MuJoCo's contacts)."""
-    bodies = {
-        name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-        for name in ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
-    }
-    blocks = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object{i}") for i in range(n_blocks)]
-    touching = np.zeros((n_blocks, 2), dtype=bool)
-    for contact in data.contact[: data.ncon]:
-        pair = {int(model.geom_bodyid[contact.geom1]), int(model.geom_bodyid[contact.geom2])}
-        for i, block in enumerate(blocks):
-            for j, finger in enumerate(bodies.values()):
-                if pair == {block, finger} and contact.dist < 1e-3:
-                    touching[i, j] = True
-    return touching.all(axis=1)
 
 
 @pytest.mark.parametrize("n_blocks", [2, 3, 5])
@@ -313,7 +304,7 @@ def test_the_grasp_test_agrees_with_finger_contacts_along_a_scripted_stack(
 
     def record(e: FetchManipulateEnv) -> None:
         observations.append(e._observation()["observation"])
-        truth.append(_finger_contacts(e.model, e.data, 2))
+        truth.append(finger_contacts(e.model, e.data, 2))
 
     episode = run_scripted_episode(env, stack_moves(order), seed=seed, on_step=record)
     assert episode.built
@@ -325,6 +316,41 @@ def test_the_grasp_test_agrees_with_finger_contacts_along_a_scripted_stack(
     assert lifted(observations_array[None], 2)[0]
     resting = observations_array[:1]  # the reset: blocks on the table, nothing held
     assert not held_blocks(resting, 2).any() and not lifted(resting[None], 2)[0]
+
+
+def test_the_grasp_test_agrees_with_finger_contacts_on_an_off_centre_grip() -> None:
+    """Learnt policies grip a block with its centre below and across the grip site; both fingers touch it
+    and the test must see the hold, closed on the table and lifted."""
+    env = FetchManipulateVectorEnv(1, n_blocks=2, num_threads=1)
+    none, no_stack = np.zeros(0, dtype=np.int64), np.zeros((0, 2), dtype=np.int64)
+    for seed in range(50):  # a world whose other block is not where the fingers close
+        env.reset(seed=seed)
+        if not env.blocks_in_open_fingers(np.array([0]))[0, 1]:
+            break
+    env.arrange_starts(
+        none,
+        none,
+        none,
+        no_stack,
+        grasp_rows=np.array([0]),
+        grasp_blocks=np.array([0]),
+        grasp_heights=np.array([0.015]),
+    )
+    world, ids = env._world, env._ids
+    world.qpos[0, ids.block_qpos[0, 0]] += 0.02  # 2 cm across the finger pads
+    env.batch.forward()
+    for action in ([0.0, 0.0, 0.0, -1.0],) * 3 + ([0.0, 0.0, 1.0, -1.0],) * 3:
+        obs, *_ = env.step(np.array([action], dtype=np.float32))
+    observation = obs["observation"]
+    offset = block_positions(observation, 2)[0, 0] - observation[0, :3]
+    assert np.linalg.norm(offset) > 0.02 and abs(offset[0]) > 0.01  # off centre, across the pads
+    assert block_positions(observation, 2)[0, 0, 2] >= BLOCK_REST_Z + 0.02  # lifted
+    data = mujoco.MjData(env.model)
+    env.batch.get_data(0, data)
+    mujoco.mj_forward(env.model, data)
+    assert finger_contacts(env.model, data, 2)[0]
+    assert held_blocks(observation, 2)[0].tolist() == [True, False]
+    assert lifted(observation[:, None], 2)[0]
 
 
 def test_a_block_tilted_on_the_table_counts_as_a_flip_and_a_flat_one_does_not() -> None:

@@ -15,14 +15,20 @@ transitions of a sampled batch that reach a relabelled goal of each evaluation c
 hindsight gives the learner to learn a class from (a stack is 1–3 % of plain replay's goals in the lifting
 runs).
 
-Whether a block is held is judged geometrically, so that it is cheap on every rollout: its centre within
-:data:`GRIP_RADIUS` of the grip site and the fingers closed on it (their summed openings within
-:data:`FINGER_TOLERANCE` of a block's width). A test checks it against MuJoCo's contacts of
-both finger geoms.
+Whether a block is held is judged geometrically, so that it is cheap on every rollout: the fingers closed
+on something a block wide (their summed openings within :data:`FINGER_TOLERANCE` of a block's width) and
+the block's centre between the finger pads, in a box around the grip site: at most :data:`GRIP_ALONG_CLOSING`
+along the fingers' closing axis (world y: the gripper's rotation is fixed), :data:`GRIP_ACROSS` across the
+pads (x) and :data:`GRIP_HEIGHT` up or down (z). Learnt policies grip blocks off centre (in the lifting
+runs the centre sits a median 1.7 cm below the grip site and 1.6 cm across it while both fingers touch), so
+the box is wider across and in height than along the closing axis. Tests check it against MuJoCo's
+contacts of both finger geoms (:func:`finger_contacts`) on a scripted expert's centred grasps and on
+off-centre ones.
 """
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from hme.envs.fetch_core import BLOCK_DIM, BODY_DIM
@@ -34,8 +40,12 @@ from hme.semantics.layout import ON_TABLE_Z, layout
 
 LIFT_HEIGHT = 0.02
 """Rise (m) of a block's centre above its resting height that counts as lifted."""
-GRIP_RADIUS = 0.02
-"""Largest distance (m) between a held block's centre and the grip site."""
+GRIP_ALONG_CLOSING = 0.01
+"""Largest offset (m) of a held block's centre from the grip site along the fingers' closing axis (y)."""
+GRIP_ACROSS = 0.03
+"""Largest offset (m) of a held block's centre from the grip site across the finger pads (x)."""
+GRIP_HEIGHT = 0.04
+"""Largest vertical offset (m) of a held block's centre from the grip site."""
 FINGER_TOLERANCE = 0.003
 """Largest difference (m) between the fingers' summed openings and a block's width for both to touch it."""
 LIFT_CLASSES: tuple[str, ...] = tuple(name for name in CLASS_NAMES if not name.startswith("C"))
@@ -50,11 +60,36 @@ def block_positions(observations: np.ndarray, n_blocks: int) -> np.ndarray:
 
 def held_blocks(observations: np.ndarray, n_blocks: int) -> np.ndarray:
     """(..., N) whether each block is held between the two fingers (geometric test, module docstring)."""
-    grip = observations[..., None, :3]
+    offset = np.abs(block_positions(observations, n_blocks) - observations[..., None, :3])
     fingers = observations[..., 3:5]
     touching = np.abs(fingers.sum(axis=-1) - 2.0 * BLOCK_HALF_SIZE) <= FINGER_TOLERANCE
-    near = np.linalg.norm(block_positions(observations, n_blocks) - grip, axis=-1) <= GRIP_RADIUS
-    result: np.ndarray = near & touching[..., None]
+    between = (
+        (offset[..., 0] <= GRIP_ACROSS)
+        & (offset[..., 1] <= GRIP_ALONG_CLOSING)
+        & (offset[..., 2] <= GRIP_HEIGHT)
+    )
+    result: np.ndarray = between & touching[..., None]
+    return result
+
+
+def finger_contacts(model: mujoco.MjModel, data: mujoco.MjData, n_blocks: int) -> np.ndarray:
+    """(N,) whether each block touches both finger geoms in one world's MuJoCo contacts (after a forward
+    pass): the ground truth :func:`held_blocks` approximates, for tests and probes, not for every step."""
+    fingers = [
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        for name in ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+    ]
+    blocks = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"object{i}") for i in range(n_blocks)]
+    touching = np.zeros((n_blocks, 2), dtype=bool)
+    for contact in data.contact[: data.ncon]:
+        if contact.dist >= 1e-3:
+            continue
+        pair = {int(model.geom_bodyid[contact.geom1]), int(model.geom_bodyid[contact.geom2])}
+        for i, block in enumerate(blocks):
+            for j, finger in enumerate(fingers):
+                if pair == {block, finger}:
+                    touching[i, j] = True
+    result: np.ndarray = touching.all(axis=1)
     return result
 
 
@@ -156,11 +191,14 @@ class LiftDiagnostics:
 
 __all__ = [
     "FINGER_TOLERANCE",
-    "GRIP_RADIUS",
+    "GRIP_ACROSS",
+    "GRIP_ALONG_CLOSING",
+    "GRIP_HEIGHT",
     "LIFT_CLASSES",
     "LIFT_HEIGHT",
     "LiftDiagnostics",
     "block_positions",
+    "finger_contacts",
     "held_blocks",
     "lifted",
     "tilted",
