@@ -89,8 +89,7 @@ def finger_contacts(model: mujoco.MjModel, data: mujoco.MjData, n_blocks: int) -
             for j, finger in enumerate(fingers):
                 if pair == {block, finger}:
                     touching[i, j] = True
-    result: np.ndarray = touching.all(axis=1)
-    return result
+    return np.asarray(touching.all(axis=1))
 
 
 def lifted(observations: np.ndarray, n_blocks: int) -> np.ndarray:
