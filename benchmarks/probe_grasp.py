@@ -465,6 +465,24 @@ def git_commit() -> str:
     return done.stdout.strip()
 
 
+def probe_parser(doc: str, out: str) -> argparse.ArgumentParser:
+    """A probe's parser with the arguments every probe takes: run directories, ``--seed``, ``--out``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories (read only)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path(f"benchmarks/results/fetch_lifting/{out}"))
+    return parser
+
+
+def run_identity(run_dir: Path, epoch: int, row: dict[str, str]) -> dict[str, Any]:
+    """The first keys of a probed run's report: its directory, checkpoint epoch and env steps."""
+    return {
+        "run_dir": str(run_dir),
+        "checkpoint_epoch": epoch,
+        "env_steps": int(float(row["env_steps"])) if row else None,
+    }
+
+
 def write_report(
     script: str,
     argv: list[str] | None,

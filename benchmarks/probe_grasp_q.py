@@ -39,7 +39,9 @@ from probe_grasp import (
     loaded_copy,
     metrics_row,
     perceived_on_table_z,
+    probe_parser,
     rollout,
+    run_identity,
     spread_goals,
     stack_goals,
     table_header,
@@ -179,9 +181,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         finally:
             env.close()
     return {
-        "run_dir": str(run_dir),
-        "checkpoint_epoch": run.epoch,
-        "env_steps": int(float(row["env_steps"])) if row else None,
+        **run_identity(run_dir, run.epoch, row),
         "n_blocks": n_blocks,
         "results": results,
     }
@@ -275,12 +275,9 @@ def markdown(report: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Probe every run given; write the JSON and the Markdown tables."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories (read only)")
+    parser = probe_parser(__doc__, "grasp_q_probe")
     parser.add_argument("--worlds", type=int, default=200, help="worlds per start")
     parser.add_argument("--trace-steps", type=int, default=10, help="steps of the deterministic trace")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/grasp_q_probe"))
     args = parser.parse_args(argv)
     if args.worlds < 1:
         parser.error(f"--worlds must be at least 1, got {args.worlds}")

@@ -36,8 +36,10 @@ from probe_grasp import (
     loaded_copy,
     metrics_row,
     perceived_on_table_z,
+    probe_parser,
     random_act,
     rollout,
+    run_identity,
     spread_goals,
     table_header,
     write_report,
@@ -131,9 +133,7 @@ def probe_run(
         finally:
             env.close()
     return {
-        "run_dir": str(run_dir),
-        "checkpoint_epoch": run.epoch,
-        "env_steps": int(float(row["env_steps"])) if row else None,
+        **run_identity(run_dir, run.epoch, row),
         "tilt_rate_coplanar": float(row["tilt_rate/coplanar"]) if row.get("tilt_rate/coplanar") else None,
         "n_blocks": n_blocks,
         "on_table_z": on_table_z,
@@ -192,13 +192,10 @@ def markdown(report: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Probe every run given; write the JSON and the Markdown table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories (read only)")
+    parser = probe_parser(__doc__, "off_table_probe")
     parser.add_argument(
         "--rollouts", type=int, default=200, help="rollouts per policy (worlds stepped together)"
     )
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/off_table_probe"))
     args = parser.parse_args(argv)
     if args.rollouts < 1:
         parser.error(f"--rollouts must be at least 1, got {args.rollouts}")

@@ -28,7 +28,7 @@ from hme.fetch.diagnostics import positives_by_class
 from hme.fetch.trainer import stratified_rollouts
 from hme.goals.evaluation import CLASS_NAMES, class_names, classify
 from hme.rl.her import goal_statistics
-from probe_grasp import loaded_copy, metrics_row, table_header, write_report
+from probe_grasp import loaded_copy, metrics_row, probe_parser, run_identity, table_header, write_report
 
 DRAWS = ("uniform", "stratified")
 
@@ -120,9 +120,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
             )
         sampler = trainer.sampler
         return {
-            "run_dir": str(run_dir),
-            "checkpoint_epoch": run.epoch,
-            "env_steps": int(float(row["env_steps"])) if row else None,
+            **run_identity(run_dir, run.epoch, row),
             "her": {
                 "strategy": str(getattr(sampler.strategy, "value", sampler.strategy)),
                 "relabel_probability": float(sampler.relabel_probability),
@@ -181,12 +179,9 @@ def markdown(report: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Probe every run given; write the JSON and the Markdown tables."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", nargs="+", type=Path, help="run directories (read only)")
+    parser = probe_parser(__doc__, "replay_probe")
     parser.add_argument("--batches", type=int, default=200, help="batches drawn per draw")
     parser.add_argument("--batch-size", type=int, default=0, help="transitions per batch (0: the run's)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/replay_probe"))
     args = parser.parse_args(argv)
     if args.batches < 1:
         parser.error(f"--batches must be at least 1, got {args.batches}")
