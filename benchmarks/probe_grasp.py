@@ -128,6 +128,14 @@ def spread_goals(count: int, rollouts: int, seed: int) -> tuple[np.ndarray, np.n
     return picks, seeds
 
 
+def reseed_policy(agent: Any, seed: int) -> None:
+    """Seed the stochastic policy's noise (the agent's generator, else torch's global one) for a probe."""
+    generator = getattr(agent, "generator", None)
+    if generator is not None:
+        generator.manual_seed(seed)
+    torch.manual_seed(seed)
+
+
 def metrics_row(rows: list[dict[str, str]], epoch: int) -> dict[str, str]:
     """The metrics row of ``epoch`` (else the last row; empty without rows)."""
     for row in reversed(rows):
@@ -318,10 +326,7 @@ def probe_run(
         agent = trainer.agent
 
         def reseed_agent(offset: int) -> None:
-            generator = getattr(agent, "generator", None)
-            if generator is not None:
-                generator.manual_seed(args.seed + offset)
-            torch.manual_seed(args.seed + offset)
+            reseed_policy(agent, args.seed + offset)
 
         acts: dict[str, ActFn] = {
             "deterministic": trainer.act_deterministic,

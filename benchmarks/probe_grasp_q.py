@@ -52,6 +52,9 @@ from probe_grasp import (
 STARTS = ("grasp", "grasp@0.05", "held")
 GRIPPER_GRID = np.linspace(-1.0, 1.0, 9)
 RANDOM_ACTIONS = 16
+EARLIER_GRIP_RADIUS = 0.02
+"""The hold test up to commit ea362df: the block's centre within 2 cm of the grip site (fingers at width)."""
+QUANTILES = (0.05, 0.5, 0.95)
 
 
 @torch.no_grad()
@@ -106,8 +109,9 @@ def trace(
     seeds: np.ndarray,
     start: str,
     steps: int,
-) -> dict[str, list[float]]:
-    """Per step of a deterministic rollout, means over the worlds left in ``start``'s state (not crowded)."""
+) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray]:
+    """Per step of a deterministic rollout, means over the worlds left in ``start``'s state (not crowded);
+    also the (K, O) observations and (K, D) configurations of the start and the (K,) crowded mask."""
     actions: list[np.ndarray] = []
     touching: list[np.ndarray] = []
     data = mujoco.MjData(env.model)
@@ -118,19 +122,23 @@ def trace(
         actions.append(action)
         return action
 
-    observations, _, crowded = rollout(env, recording, goals, upper, seeds, start, steps)
+    observations, achieved, crowded = rollout(env, recording, goals, upper, seeds, start, steps)
     touching.append(contacts_now(env, data, upper))
     placed = np.flatnonzero(~crowded)
     n_blocks = env.n_blocks
     worlds = observations[placed]
     rows = np.arange(placed.size)
     held = held_blocks(worlds, n_blocks)[rows, :, upper[placed]]  # (P, T+1)
-    rise = block_positions(worlds, n_blocks)[rows, :, upper[placed], 2] - BLOCK_REST_Z
+    centre = block_positions(worlds, n_blocks)[rows, :, upper[placed]]  # (P, T+1, 3)
+    offset = centre - worlds[..., :3]  # from the grip site
+    rise = centre[..., 2] - BLOCK_REST_Z
     fingers = worlds[:, :, 3:5].sum(axis=-1)
     width = np.abs(fingers - 2.0 * BLOCK_HALF_SIZE) <= FINGER_TOLERANCE
     contact = np.stack(touching, axis=1)[placed]  # (P, T+1)
     taken = np.stack(actions, axis=1)[placed]  # (P, T, 4)
-    return {
+    radius_test = width & (np.linalg.norm(offset, axis=-1) <= EARLIER_GRIP_RADIUS)
+    gripped = contact & (rise >= LIFT_HEIGHT)
+    numbers = {
         "gripper_action": [float(v) for v in taken[..., 3].mean(axis=0)],
         "z_action": [float(v) for v in taken[..., 2].mean(axis=0)],
         "fingers": [float(v) for v in fingers.mean(axis=0)],
@@ -140,7 +148,17 @@ def trace(
         "held_agrees": [float(v) for v in (held == contact).mean(axis=0)],
         "raised": [float(v) for v in (rise >= LIFT_HEIGHT).mean(axis=0)],
         "rise": [float(v) for v in rise.mean(axis=0)],
+        "held_within_2cm": [float(v) for v in radius_test.mean(axis=0)],
+        "gripped_offset_quantiles": {
+            axis: [float(q) for q in np.quantile(values[gripped], QUANTILES)] if gripped.any() else None
+            for axis, values in (
+                ("x", np.abs(offset[..., 0])),
+                ("y", np.abs(offset[..., 1])),
+                ("z", offset[..., 2]),
+            )
+        },
     }
+    return numbers, observations[:, 0], achieved[:, 0], crowded
 
 
 def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
@@ -160,17 +178,15 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         try:
             for start in STARTS:
                 began = time.perf_counter()
-                observations, achieved, crowded = rollout(
-                    env, trainer.act_deterministic, goals, upper, seeds, start, 0
+                traced, first, first_achieved, crowded = trace(
+                    env, trainer.act_deterministic, goals, upper, seeds, start, args.trace_steps
                 )
                 placed = ~crowded
                 numbers = gripper_values(
-                    trainer.agent, observations[placed, 0], achieved[placed, 0], goals[placed], args.seed
+                    trainer.agent, first[placed], first_achieved[placed], goals[placed], args.seed
                 )
                 numbers["crowded"] = int(crowded.sum())
-                numbers["trace"] = trace(
-                    env, trainer.act_deterministic, goals, upper, seeds, start, args.trace_steps
-                )
+                numbers["trace"] = traced
                 results[start] = numbers
                 print(
                     f"  {run_dir.name}: {start}: best gripper value closes in {numbers['best_closes']:.2f}, "
@@ -257,17 +273,30 @@ def markdown(report: dict[str, Any]) -> str:
                         "both fingers touch",
                         "held (test)",
                         "test agrees",
+                        "held (earlier 2 cm test)",
                         "raised",
                         "rise (m)",
                     ],
                 ),
             ]
+            quantiles = n["trace"]["gripped_offset_quantiles"]
+            if quantiles["x"] is not None:
+                spans = "; ".join(
+                    f"{label} " + " / ".join(f"{100 * q:+.2f}" for q in quantiles[axis])
+                    for axis, label in (("x", "|dx|"), ("y", "|dy|"), ("z", "dz"))
+                )
+                lines += [
+                    "",
+                    "Block centre minus grip site (cm, 5 % / median / 95 %) over the steps where both "
+                    f"fingers touch the block and it is 2 cm or more up: {spans}.",
+                    "",
+                ]
             for t in range(steps):
                 lines.append(
                     f"| {t} | {n['trace']['gripper_action'][t]:+.2f} | {n['trace']['z_action'][t]:+.2f} "
                     f"| {n['trace']['fingers'][t + 1]:.4f} | {n['trace']['fingers_at_width'][t + 1]:.2f} "
                     f"| {n['trace']['contacts'][t + 1]:.2f} | {n['trace']['held'][t + 1]:.2f} "
-                    f"| {n['trace']['held_agrees'][t + 1]:.2f} "
+                    f"| {n['trace']['held_agrees'][t + 1]:.2f} | {n['trace']['held_within_2cm'][t + 1]:.2f} "
                     f"| {n['trace']['raised'][t + 1]:.2f} | {n['trace']['rise'][t + 1]:+.4f} |"
                 )
     return "\n".join(lines) + "\n"

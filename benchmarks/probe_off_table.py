@@ -38,6 +38,7 @@ from probe_grasp import (
     perceived_on_table_z,
     probe_parser,
     random_act,
+    reseed_policy,
     rollout,
     run_identity,
     spread_goals,
@@ -113,10 +114,7 @@ def probe_run(
                     results[policy] = random_cache[(n_blocks, on_table_z)]
                     continue
                 if policy == "stochastic":
-                    torch.manual_seed(args.seed)
-                    generator = getattr(trainer.agent, "generator", None)
-                    if generator is not None:
-                        generator.manual_seed(args.seed)
+                    reseed_policy(trainer.agent, args.seed)
                 act = random_act(args.seed + 1) if policy == "random" else acts[policy]
                 none = np.zeros(0, dtype=np.int64)
                 observations, achieved, _ = rollout(env, act, goals, none, seeds, "coplanar", steps)
