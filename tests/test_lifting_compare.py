@@ -1,0 +1,55 @@
+"""benchmarks/lifting_compare.py on two recorded lifting runs: the numbers the lifting README cites at
+323 200 env steps come out of the committed rows, and bad budgets or labels are refused."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import lifting_compare
+from learning_curves import read_run
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = ROOT / "benchmarks" / "results" / "fetch_lifting"
+
+
+def test_the_table_cuts_every_run_at_the_same_budget() -> None:
+    below = lifting_compare.cut(read_run(RUNS / "below_held_future_s0"), 323_200)
+    perceived = lifting_compare.cut(read_run(RUNS / "perceived_below_held_future_s0"), 323_200)
+    assert below[-1]["env_steps"] == perceived[-1]["env_steps"] == 323_200
+    lines = lifting_compare.table(["below", "perceived"], [below, perceived])
+    assert len(lines) == 4
+    below_row, perceived_row = (line.split(" | ") for line in lines[2:])
+    assert below_row[2:4] == ["0.400", "0.350 / 0.220"]
+    assert below_row[8] == "coplanar 0, held 61, below 3"
+    assert perceived_row[2] == "0.175"
+    assert perceived_row[8] == "coplanar 0, held 41, below 0"
+
+
+def test_reach_gives_env_steps_and_wall_time_or_not_reached() -> None:
+    rows = read_run(RUNS / "below_held_future_s0")
+    assert lifting_compare.reach(rows, "sr_nontrivial/C1", 0.8).startswith("643,200 (")
+    assert lifting_compare.reach(rows, "sr_nontrivial/S2", 0.5) == "not reached"
+
+
+def test_a_budget_below_the_first_row_and_wrong_labels_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit, match="below a run's first row"):
+        lifting_compare.cut(read_run(RUNS / "below_held_future_s0"), -1)
+    script = ROOT / "benchmarks" / "lifting_compare.py"
+    done = subprocess.run(
+        [sys.executable, str(script), str(RUNS / "below_held_future_s0"), "--label", "a", "b"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode != 0
+    assert "--label needs 1 labels" in done.stderr
+    out = tmp_path / "compare.md"
+    subprocess.run(
+        [sys.executable, str(script), str(RUNS / "below_held_future_s0"), "--out", str(out)], check=True
+    )
+    assert "1,003,200" in out.read_text()
