@@ -329,6 +329,7 @@ class FetchTrainer:
             torch.set_num_threads(1)
         self.settings: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
         self.logger = context.logger
+        self._critic_warned = False
         s = self.settings
         if s.learners > 1 and context.device != "cpu":
             raise ValueError(
@@ -576,6 +577,7 @@ class FetchTrainer:
         self.discoveries.flush(epoch)
         losses = {key: float(np.mean(values)) for key, values in sorted(self._losses.items())}
         self._losses = {}
+        self._check_critic(epoch, losses)
         rollouts, successful, stable, trivial = self._epoch_rollouts.tolist()
         self._epoch_rollouts[:] = 0
         c = self.counters
@@ -595,6 +597,27 @@ class FetchTrainer:
         }
         metrics.update(self.profile.take())
         return metrics
+
+    def _check_critic(self, epoch: int, losses: Mapping[str, float]) -> None:
+        """Warn (once per process) when the epoch's mean Q exceeds any return the rewards allow: the
+        critic is diverging, and the run's later rows measure that, not learning (docs/learner.md)."""
+        q_mean = losses.get("q/mean")
+        bound = self.agent.largest_return(self.sampler.max_reward)
+        if q_mean is None or q_mean <= bound or self._critic_warned:
+            return
+        self._critic_warned = True
+        self.logger.warning(
+            "epoch %d: the critic diverges: mean Q %.1f is above %.1f, the largest return possible "
+            "(reward at most %g per step, entropy bonus at most alpha %.3g x %d ln 2, gamma %g); "
+            "see docs/learner.md, 'When the critic diverges'",
+            epoch,
+            q_mean,
+            bound,
+            self.sampler.max_reward,
+            self.agent.alpha,
+            self.agent.action_dim,
+            self.agent.config.gamma,
+        )
 
     PROBE_SIZE = 256
     """Transitions of the fixed probe batch of ``q/action_gap``."""

@@ -213,6 +213,8 @@ class MultiCriteriaRelabeler:
         self.reward_fn = configuration_reward(self.reward_kind)
         self.rollouts: StratifiedRollouts | None = None
         """Set to draw rollouts by outcome stratum (:mod:`hme.rl.stratified`); None: uniformly."""
+        self.max_reward = float(n_blocks if self.reward_kind is ConfigurationReward.INCREMENTAL else 1)
+        """The highest reward of one transition."""
 
     def predicate_mask(self, selected_objects: np.ndarray) -> np.ndarray:
         """(B, D) predicates to relabel for (B, N) boolean selected objects: those concerning any of them."""

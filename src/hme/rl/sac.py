@@ -114,6 +114,15 @@ def tanh_gaussian_action(
     return torch.tanh(mean + log_std.exp() * noise)
 
 
+def largest_return(max_reward: float, alpha: float, action_dim: int, gamma: float) -> float:
+    """The largest expected soft return a critic can be right about: every step the highest reward and
+    the highest entropy bonus (``alpha`` times the entropy of the uniform law on [-1, 1]^action_dim),
+    discounted without end (the target has no terminal mask). A mean Q above it means divergence."""
+    if not 0.0 <= gamma < 1.0:
+        return math.inf
+    return (max_reward + alpha * action_dim * math.log(2.0)) / (1.0 - gamma)
+
+
 class Shard(NamedTuple):
     """One learner's part of a data-parallel update (:mod:`hme.rl.data_parallel`).
 
@@ -195,6 +204,10 @@ class SACAgent:
             if self.config.alpha == 0 and not self.config.auto_alpha
             else float(self.log_alpha.detach().exp())
         )
+
+    def largest_return(self, max_reward: float) -> float:
+        """:func:`largest_return` at this agent's alpha (now), action size and gamma."""
+        return largest_return(max_reward, self.alpha, self.action_dim, self.config.gamma)
 
     # ------------------------------------------------------------------------------------- inputs
     def _tensor(self, x: np.ndarray) -> torch.Tensor:
