@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hme.fetch.report import first_reach
+from hme.fetch.report import REACH_WINDOW, first_reach
 from learning_curves import read_run
 
 STARTS = ("coplanar", "held", "below", "grasp", "stack")
@@ -82,8 +82,9 @@ def table(labels: list[str], runs: list[list[dict[str, float]]]) -> list[str]:
         c1, s2 = column(rows, "sr_nontrivial/C1"), column(rows, "sr_nontrivial/S2")
         lines.append(
             f"| {label} | {int(rows[-1]['env_steps']):,} | {fmt(float(np.nanmax(c1)))} | "
-            f"{fmt(mean_of_last(c1, 3))} / {fmt(mean_of_last(c1, 10))} | {fmt(float(np.nanmax(s2)))} | "
-            f"{fmt(mean_of_last(s2, 3))} / {fmt(mean_of_last(s2, 10))} | "
+            f"{fmt(mean_of_last(c1, REACH_WINDOW))} / {fmt(mean_of_last(c1, 10))} | "
+            f"{fmt(float(np.nanmax(s2)))} | "
+            f"{fmt(mean_of_last(s2, REACH_WINDOW))} / {fmt(mean_of_last(s2, 10))} | "
             f"{reach(rows, 'sr_nontrivial/C1', 0.8)} | {reach(rows, 'sr_nontrivial/S2', 0.5)} | "
             f"{stacks_by_start(rows)} | "
             f"{fmt(mean_of_last(column(rows, 'train_sr/held/S2'), 10))} | "

@@ -602,8 +602,10 @@ class FetchTrainer:
         """Warn (once per process) when the epoch's mean Q exceeds any return the rewards allow: the
         critic is diverging, and the run's later rows measure that, not learning (docs/learner.md)."""
         q_mean = losses.get("q/mean")
+        if self._critic_warned or q_mean is None:
+            return
         bound = self.agent.largest_return(self.sampler.max_reward)
-        if q_mean is None or q_mean <= bound or self._critic_warned:
+        if q_mean <= bound:
             return
         self._critic_warned = True
         self.logger.warning(

@@ -213,8 +213,11 @@ class MultiCriteriaRelabeler:
         self.reward_fn = configuration_reward(self.reward_kind)
         self.rollouts: StratifiedRollouts | None = None
         """Set to draw rollouts by outcome stratum (:mod:`hme.rl.stratified`); None: uniformly."""
-        self.max_reward = float(n_blocks if self.reward_kind is ConfigurationReward.INCREMENTAL else 1)
-        """The highest reward of one transition."""
+
+    @property
+    def max_reward(self) -> float:
+        """The highest reward of one transition: N blocks matched (incremental) or 1 (sparse)."""
+        return float(self.layout.n_blocks if self.reward_kind is ConfigurationReward.INCREMENTAL else 1)
 
     def predicate_mask(self, selected_objects: np.ndarray) -> np.ndarray:
         """(B, D) predicates to relabel for (B, N) boolean selected objects: those concerning any of them."""
