@@ -3,8 +3,11 @@ pushed above it logging one warning (real trainer, real updates)."""
 
 from __future__ import annotations
 
+import csv
+import json
 import logging
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -12,6 +15,7 @@ import torch
 from fetch_settings import SMALL_FETCH
 from hme.config.presets import resolve
 from hme.fetch.trainer import FetchTrainer
+from hme.rl.critic_watch import CriticWatch
 from hme.rl.sac import largest_return
 from hme.train.trainer import TrainerContext
 
@@ -51,6 +55,11 @@ def test_a_critic_above_the_bound_is_reported_once(caplog: pytest.LogCaptureFixt
         assert len(warnings) == 1
         assert warnings[0].getMessage().startswith("epoch 1: the critic diverges: mean Q")
         assert f"{bound:.1f}, the largest return possible" in warnings[0].getMessage()
+        watch = trainer.state_dict()["critic_watch"]  # checkpointed: a resumed run warns no more
+        assert watch["warned"] == ["bound"] and watch["losses"] == [
+            first["loss/critic"],
+            second["loss/critic"],
+        ]
     finally:
         trainer.close()
 
@@ -65,3 +74,58 @@ def test_a_sane_critic_and_the_sparse_reward_are_not_reported(caplog: pytest.Log
         assert not [r for r in caplog.records if "the critic diverges" in r.getMessage()]
     finally:
         trainer.close()
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+REPORTED = {  # run: the warnings its rows give (docs/learner.md, "When the critic diverges")
+    "fetch_learning/ablation_gamma_099_s0": ["epoch 24: the critic diverges"],
+    "fetch_learning/learners2_tiny_s0": ["epoch 14: the critic breaks down", "epoch 27: the critic diverges"],
+    "fetch_lifting/below_held_future_s2": ["epoch 116: the critic breaks down"],
+    "fetch_lifting/below_stratified_s0": [
+        "epoch 52: the critic diverges",
+        "epoch 57: the critic breaks down",
+    ],
+    "fetch_lifting/decstr_s0": ["epoch 69: the critic breaks down"],
+}
+
+
+def _replay_rows(run: str) -> list[str]:
+    """The watch's warnings over a recorded run's rows, with the bound of its config."""
+    trainer = json.loads((RESULTS / run / "config.json").read_text())["trainer"]
+    assert not trainer["sac"]["auto_alpha"]
+    max_reward = trainer["n_blocks"] if trainer["her"]["reward"] == "incremental" else 1
+    bound = largest_return(max_reward, trainer["sac"]["alpha"], 4, trainer["sac"]["gamma"])
+    watch = CriticWatch()
+    warnings: list[str] = []
+    with open(RESULTS / run / "metrics.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            if row.get("loss/critic"):
+                losses = {key: float(row[key]) for key in ("q/mean", "loss/critic")}
+                warnings += watch.check(int(row["epoch"]), losses, lambda: (bound, "its config"))
+    return warnings
+
+
+def test_the_recorded_runs_are_reported_where_their_critic_broke_down() -> None:
+    runs = [
+        path.parent.relative_to(RESULTS).as_posix()
+        for path in sorted(RESULTS.glob("fetch_l*/*/metrics.csv"))
+        if "trainer" in json.loads((path.parent / "config.json").read_text())  # not the SB3 reference
+    ]
+    assert len(runs) >= 30 and set(REPORTED) <= set(runs)
+    reported = {run: [":".join(warning.split(":")[:2]) for warning in _replay_rows(run)] for run in runs}
+    assert reported == {run: REPORTED.get(run, []) for run in runs}
+
+
+def test_a_non_finite_loss_is_reported_and_the_history_survives_a_checkpoint() -> None:
+    watch = CriticWatch()
+    for epoch in range(1, 11):
+        assert watch.check(epoch, {"loss/critic": 5.0 + epoch % 2}, lambda: (1.0, "")) == []
+    resumed = CriticWatch()
+    resumed.load_state_dict(watch.state_dict())
+    assert resumed.losses == watch.losses
+    assert resumed.check(11, {"loss/critic": 50.0}, lambda: (1.0, "")) == []  # 9.1x the median 5.5
+    (warning,) = resumed.check(12, {"loss/critic": math.nan}, lambda: (1.0, ""))
+    assert warning == (
+        "epoch 12: the critic breaks down: its loss is nan; see docs/learner.md, 'When the critic diverges'"
+    )
+    assert resumed.check(13, {"loss/critic": 1e6}, lambda: (1.0, "")) == []  # once per run

@@ -51,6 +51,7 @@ from hme.fetch.social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialCo
 from hme.fetch.starts import COPLANAR, START_NAMES, StartSampler, StartsConfig
 from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
+from hme.rl.critic_watch import CriticWatch
 from hme.rl.her import goal_statistics
 from hme.seeding import FetchStream, stream_rng
 from hme.semantics.layout import ON_TABLE_Z, check_on_table_z
@@ -329,7 +330,7 @@ class FetchTrainer:
             torch.set_num_threads(1)
         self.settings: FetchTrainerConfig = config.trainer  # type: ignore[assignment]
         self.logger = context.logger
-        self._critic_warned = False
+        self.critic_watch = CriticWatch()
         s = self.settings
         if s.learners > 1 and context.device != "cpu":
             raise ValueError(
@@ -599,27 +600,19 @@ class FetchTrainer:
         return metrics
 
     def _check_critic(self, epoch: int, losses: Mapping[str, float]) -> None:
-        """Warn (once per process) when the epoch's mean Q exceeds any return the rewards allow: the
-        critic is diverging, and the run's later rows measure that, not learning (docs/learner.md)."""
-        q_mean = losses.get("q/mean")
-        if self._critic_warned or q_mean is None:
-            return
-        bound = self.agent.largest_return(self.sampler.max_reward)
-        if q_mean <= bound:
-            return
-        self._critic_warned = True
-        self.logger.warning(
-            "epoch %d: the critic diverges: mean Q %.1f is above %.1f, the largest return possible "
-            "(reward at most %g per step, entropy bonus at most alpha %.3g x %d ln 2, gamma %g); "
-            "see docs/learner.md, 'When the critic diverges'",
-            epoch,
-            q_mean,
-            bound,
-            self.sampler.max_reward,
-            self.agent.alpha,
-            self.agent.action_dim,
-            self.agent.config.gamma,
-        )
+        """Warn when the critic diverges or breaks down (:mod:`hme.rl.critic_watch`): the run's later rows
+        then measure that, not learning (docs/learner.md)."""
+
+        def bound() -> tuple[float, str]:
+            agent = self.agent
+            why = (
+                f"reward at most {self.sampler.max_reward:g} per step, entropy bonus at most alpha "
+                f"{agent.alpha:.3g} x {agent.action_dim} ln 2, gamma {agent.config.gamma:g}"
+            )
+            return agent.largest_return(self.sampler.max_reward), why
+
+        for warning in self.critic_watch.check(epoch, losses, bound):
+            self.logger.warning(warning)
 
     PROBE_SIZE = 256
     """Transitions of the fixed probe batch of ``q/action_gap``."""
@@ -712,6 +705,7 @@ class FetchTrainer:
             "counters": dict(self.counters),
             "social": self.social.state_dict(),
             "probe": None if self._probe is None else self._probe._asdict(),
+            "critic_watch": self.critic_watch.state_dict(),
             **({} if self.starts is None else {"starts": self.starts.state_dict()}),
             **({"overlap": loop_state} if (loop_state := self.loop.state_dict()) else {}),
         }
@@ -735,6 +729,8 @@ class FetchTrainer:
             from hme.rl.her import TransitionBatch
 
             self._probe = TransitionBatch(**state["probe"])
+        if "critic_watch" in state:  # older checkpoints start a new history
+            self.critic_watch.load_state_dict(state["critic_watch"])
         if "social" in state:  # checkpoints of the individual trainer before HME was wired in have none
             self.social.load_state_dict(state["social"])
         if self.starts is not None:
