@@ -14,8 +14,10 @@ import torch
 
 from fetch_settings import SMALL_FETCH
 from hme.config.presets import resolve
+from hme.envs.fetch_core import ACTION_DIM
 from hme.fetch.trainer import FetchTrainer
 from hme.rl.critic_watch import CriticWatch
+from hme.rl.her import configuration_max_reward
 from hme.rl.sac import largest_return
 from hme.train.trainer import TrainerContext
 
@@ -93,15 +95,15 @@ def _replay_rows(run: str) -> list[str]:
     """The watch's warnings over a recorded run's rows, with the bound of its config."""
     trainer = json.loads((RESULTS / run / "config.json").read_text())["trainer"]
     assert not trainer["sac"]["auto_alpha"]
-    max_reward = trainer["n_blocks"] if trainer["her"]["reward"] == "incremental" else 1
-    bound = largest_return(max_reward, trainer["sac"]["alpha"], 4, trainer["sac"]["gamma"])
+    max_reward = configuration_max_reward(trainer["n_blocks"], trainer["her"]["reward"])
+    bound = largest_return(max_reward, trainer["sac"]["alpha"], ACTION_DIM, trainer["sac"]["gamma"])
     watch = CriticWatch()
     warnings: list[str] = []
     with open(RESULTS / run / "metrics.csv", newline="") as f:
         for row in csv.DictReader(f):
             if row.get("loss/critic"):
                 losses = {key: float(row[key]) for key in ("q/mean", "loss/critic")}
-                warnings += watch.check(int(row["epoch"]), losses, lambda: (bound, "its config"))
+                warnings += watch.check(int(row["epoch"]), losses, bound, "its config")
     return warnings
 
 
@@ -119,13 +121,13 @@ def test_the_recorded_runs_are_reported_where_their_critic_broke_down() -> None:
 def test_a_non_finite_loss_is_reported_and_the_history_survives_a_checkpoint() -> None:
     watch = CriticWatch()
     for epoch in range(1, 11):
-        assert watch.check(epoch, {"loss/critic": 5.0 + epoch % 2}, lambda: (1.0, "")) == []
+        assert watch.check(epoch, {"loss/critic": 5.0 + epoch % 2}, 1.0, "") == []
     resumed = CriticWatch()
     resumed.load_state_dict(watch.state_dict())
     assert resumed.losses == watch.losses
-    assert resumed.check(11, {"loss/critic": 50.0}, lambda: (1.0, "")) == []  # 9.1x the median 5.5
-    (warning,) = resumed.check(12, {"loss/critic": math.nan}, lambda: (1.0, ""))
+    assert resumed.check(11, {"loss/critic": 50.0}, 1.0, "") == []  # 9.1x the median 5.5
+    (warning,) = resumed.check(12, {"loss/critic": math.nan}, 1.0, "")
     assert warning == (
         "epoch 12: the critic breaks down: its loss is nan; see docs/learner.md, 'When the critic diverges'"
     )
-    assert resumed.check(13, {"loss/critic": 1e6}, lambda: (1.0, "")) == []  # once per run
+    assert resumed.check(13, {"loss/critic": 1e6}, 1.0, "") == []  # once per run

@@ -602,16 +602,12 @@ class FetchTrainer:
     def _check_critic(self, epoch: int, losses: Mapping[str, float]) -> None:
         """Warn when the critic diverges or breaks down (:mod:`hme.rl.critic_watch`): the run's later rows
         then measure that, not learning (docs/learner.md)."""
-
-        def bound() -> tuple[float, str]:
-            agent = self.agent
-            why = (
-                f"reward at most {self.sampler.max_reward:g} per step, entropy bonus at most alpha "
-                f"{agent.alpha:.3g} x {agent.action_dim} ln 2, gamma {agent.config.gamma:g}"
-            )
-            return agent.largest_return(self.sampler.max_reward), why
-
-        for warning in self.critic_watch.check(epoch, losses, bound):
+        agent, max_reward = self.agent, self.sampler.max_reward
+        why = (
+            f"reward at most {max_reward:g} per step, entropy bonus at most alpha {agent.alpha:.3g} x "
+            f"{agent.action_dim} ln 2, gamma {agent.config.gamma:g}"
+        )
+        for warning in self.critic_watch.check(epoch, losses, agent.largest_return(max_reward), why):
             self.logger.warning(warning)
 
     PROBE_SIZE = 256

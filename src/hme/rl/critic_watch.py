@@ -16,7 +16,7 @@ the trainer's checkpoint, so a resumed run keeps the median of all its epochs.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -35,42 +35,43 @@ class CriticWatch:
         self.losses: list[float] = []
         self.warned: set[str] = set()
 
-    def check(
-        self, epoch: int, losses: Mapping[str, float], bound: Callable[[], tuple[float, str]]
-    ) -> list[str]:
-        """The warnings of ``epoch``. ``bound()`` gives the largest possible return and the words that
-        explain it; it is called only when the bound can still be reported."""
+    def check(self, epoch: int, losses: Mapping[str, float], largest_return: float, why: str) -> list[str]:
+        """The warnings of ``epoch``; ``largest_return`` is the bound on Q and ``why`` the words that
+        explain it."""
         warnings: list[str] = []
         q_mean = losses.get("q/mean")
-        if q_mean is not None and "bound" not in self.warned:
-            largest, why = bound()
-            if q_mean > largest:
-                self.warned.add("bound")
-                warnings.append(
-                    f"epoch {epoch}: the critic diverges: mean Q {q_mean:.1f} is above {largest:.1f}, the "
-                    f"largest return possible ({why}); see docs/learner.md, 'When the critic diverges'"
-                )
+        if q_mean is not None and q_mean > largest_return and "bound" not in self.warned:
+            self.warned.add("bound")
+            warnings.append(
+                f"epoch {epoch}: the critic diverges: mean Q {q_mean:.1f} is above {largest_return:.1f}, "
+                f"the largest return possible ({why}); see docs/learner.md, 'When the critic diverges'"
+            )
         loss = losses.get("loss/critic")
-        if loss is not None and not np.isfinite(loss):
-            if "loss" not in self.warned:
-                self.warned.add("loss")
-                warnings.append(
-                    f"epoch {epoch}: the critic breaks down: its loss is {loss}; see docs/learner.md, "
-                    "'When the critic diverges'"
-                )
-        elif loss is not None:
-            if "loss" not in self.warned and len(self.losses) >= MIN_EPOCHS:
-                usual = float(np.median(self.losses))
-                if loss > LOSS_JUMP * usual:
-                    self.warned.add("loss")
-                    warnings.append(
-                        f"epoch {epoch}: the critic breaks down: its loss {loss:.3g} is "
-                        f"{loss / usual:.0f}x the median {usual:.3g} of the {len(self.losses)} epochs "
-                        f"before (above {LOSS_JUMP:g}x; the recorded runs that learn stay at or under "
-                        "3.1x); see docs/learner.md, 'When the critic diverges'"
-                    )
+        if loss is None:
+            return warnings
+        if "loss" not in self.warned and (jump := self._loss_jump(loss)) is not None:
+            self.warned.add("loss")
+            warnings.append(
+                f"epoch {epoch}: the critic breaks down: {jump}; see docs/learner.md, 'When the critic "
+                "diverges'"
+            )
+        if np.isfinite(loss):
             self.losses.append(float(loss))
         return warnings
+
+    def _loss_jump(self, loss: float) -> str | None:
+        """What is wrong with this epoch's critic loss, or None."""
+        if not np.isfinite(loss):
+            return f"its loss is {loss}"
+        if len(self.losses) < MIN_EPOCHS:
+            return None
+        usual = float(np.median(self.losses))
+        if loss <= LOSS_JUMP * usual:
+            return None
+        return (
+            f"its loss {loss:.3g} is {loss / usual:.0f}x the median {usual:.3g} of the {len(self.losses)} "
+            f"epochs before (above {LOSS_JUMP:g}x; the recorded runs that learn stay at or under 3.1x)"
+        )
 
     def state_dict(self) -> dict[str, Any]:
         return {"losses": list(self.losses), "warned": sorted(self.warned)}

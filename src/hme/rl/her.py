@@ -98,6 +98,12 @@ def configuration_reward(kind: ConfigurationReward | str) -> RewardFn:
     return _sparse_configuration_reward
 
 
+def configuration_max_reward(n_blocks: int, kind: ConfigurationReward | str) -> float:
+    """The highest reward of one transition: N blocks matched (incremental) or 1 (sparse)."""
+    kind = parse_choice(ConfigurationReward, kind, "reward")
+    return float(n_blocks if kind is ConfigurationReward.INCREMENTAL else 1)
+
+
 def _sparse_configuration_reward(next_achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
     result: np.ndarray = (np.asarray(next_achieved) == np.asarray(goal)).all(axis=-1).astype(np.float32)
     return result
@@ -217,7 +223,7 @@ class MultiCriteriaRelabeler:
     @property
     def max_reward(self) -> float:
         """The highest reward of one transition: N blocks matched (incremental) or 1 (sparse)."""
-        return float(self.layout.n_blocks if self.reward_kind is ConfigurationReward.INCREMENTAL else 1)
+        return configuration_max_reward(self.layout.n_blocks, self.reward_kind)
 
     def predicate_mask(self, selected_objects: np.ndarray) -> np.ndarray:
         """(B, D) predicates to relabel for (B, N) boolean selected objects: those concerning any of them."""
