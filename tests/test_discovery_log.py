@@ -276,8 +276,47 @@ def test_report_time_to_first_discovery(tmp_path: Path) -> None:
     assert "| S3 | 4e+04 (1/3) | not discovered (0/3) |" in markdown
     assert "| C2 | not discovered (0/3) | not discovered (0/3) |" in markdown
     assert "No `discoveries.csv` (left out): hme-50 seed 3." in markdown
+    # runs that never got there count as "> budget" (their last row: 100 000 env steps), seed by seed
+    assert rows["S2"]["hme-50"]["censored"] == [{"seed": 2, "budget": 100000}]
+    assert rows["S2"]["hme-50"]["by_seed"] == {"sooner": 2, "later": 1, "undetermined": 0}
+    # Gehan: 2000 and 2600 are before all three of individual's (+6), the censored seed after them (-3)
+    assert rows["S2"]["hme-50"]["gehan"]["statistic"] == 3
+    assert rows["S3"]["individual"]["censored"] == [{"seed": s, "budget": 100000} for s in range(3)]
+    assert rows["S3"]["hme-50"]["by_seed"] == {"sooner": 1, "later": 0, "undetermined": 2}
+    assert (
+        rows["S3"]["hme-50"]["gehan"]["statistic"] == 3 and rows["S3"]["hme-50"]["gehan"]["p_sooner"] == 0.5
+    )
+    assert (
+        "| S2 | hme-50 | 2e+03 | 2.6e+03 | > 1e+05 | sooner in 2 of 3 seeds, later in 1; Gehan W=3"
+        in markdown
+    )
+    assert "| S3 | individual | > 1e+05 | > 1e+05 | > 1e+05 | reference |" in markdown
+    assert "| C2 | hme-50 |" not in markdown  # no run got to C2: no seed row
     assert "](fig_time_to_discovery.png)" in markdown
     assert (out / "fig_time_to_discovery.png").stat().st_size > 1000
+
+
+def test_only_coplanar_starts_discover(tmp_path: Path) -> None:
+    """A held or stacked start that ends in S2 does not make S2 discovered: the report counts the episodes
+    that start as the evaluation does."""
+    paths = RunPaths(tmp_path / "individual" / "seed0")
+    paths.root.mkdir(parents=True)
+    write_json(paths.config, {"preset": "individual", "kind": "fetch", "seed": 0, "trainer": {"n_blocks": 2}})
+    metrics = MetricsFile(paths.metrics)
+    for epoch in range(3):
+        metrics.append({"epoch": epoch, "episodes": 100 * epoch, "env_steps": 50000 * epoch})
+    lines = [
+        ",".join(DISCOVERY_COLUMNS),
+        "1,2,160,3,C1,warmup,held",
+        "1,9,720,22,S2,individual,held",
+        "1,14,1040,21,S2,individual,stack",
+        "1,30,2400,19,C1,individual,coplanar",
+        "2,700,60000,22,S2,individual,coplanar",
+    ]
+    paths.discoveries.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    rows = json.loads((write_report(tmp_path).parent / "time_to_discovery.json").read_text())["rows"]
+    assert rows["C1"]["individual"]["values"] == [2400]
+    assert rows["S2"]["individual"]["values"] == [60000]
 
 
 # ------------------------------------------------------------------------------- time to competence

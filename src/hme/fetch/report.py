@@ -10,10 +10,12 @@
   ``discovered/<class>``.
 * Figure 4: per-class SR (``sr/<class>``) against episodes, one panel per preset.
 * Time to first discovery: from each run's ``discoveries.csv`` (:mod:`hme.fetch.discoveries`), the env step
-  of its first discovery of each class: one point per seed and preset (``fig_time_to_discovery.png``), and
-  a table of mean ± std over the seeds that discovered the class, how many did, and a Welch t-test against
-  ``individual`` (else the reference preset) when both sides have 2 such seeds; also written as
-  ``time_to_discovery.json``.
+  of its first discovery of each class by an episode that started coplanar: one point per seed and preset
+  (``fig_time_to_discovery.png``), and a table of mean ± std over the seeds that discovered the class, how
+  many did, and a Welch t-test against ``individual`` (else the reference preset) when both sides have 2
+  such seeds; also written as ``time_to_discovery.json``. A seed-by-seed table keeps the runs that never
+  got there as "> budget" (censored) and compares them with the reference seed by seed and by Gehan's
+  rank test (:mod:`hme.experiments.censored`).
 * Time to competence: the env step at which each class's ``sr_nontrivial/<class>`` first reaches 0.5 (mean
   of the last 3 evaluation rows, what "reaches" means in the recorded studies), in the same layout
   (``fig_time_to_competence.png``, ``time_to_competence.json``).
@@ -27,12 +29,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hme.experiments.censored import EventTime, GehanResult, SeedComparison, gehan_test, sooner_by_seed
 from hme.experiments.report import (
     ALPHA,
     Curve,
@@ -158,16 +161,22 @@ class ClassStepStats:
     """One preset's env steps until an event (first discovery, competence) of one class, over its runs that
     record the event.
 
-    ``values`` and ``seeds``: the runs where it happened (seed order); ``runs``: all runs that record it, so
-    ``runs - len(values)`` runs never got there. ``t``, ``p``: Welch against the reference."""
+    ``values`` and ``seeds``: the runs where it happened (seed order); ``runs``: all runs that record it;
+    ``censored``: ``(seed, budget)`` of the others, which did not get there within their last row's env
+    steps (their time is "> budget"). ``t``, ``p``: Welch against the reference over the runs that got
+    there; ``by_seed`` and ``gehan``: seed s against the reference's seed s, and Gehan's rank test, both
+    counting the censored runs (:mod:`hme.experiments.censored`)."""
 
     group: str
     label: str
     values: np.ndarray
     seeds: tuple[int, ...]
     runs: int
+    censored: tuple[tuple[int, int], ...] = ()
     t: float = math.nan
     p: float = math.nan
+    by_seed: SeedComparison | None = None
+    gehan: GehanResult | None = None
 
     @property
     def mean(self) -> float:
@@ -181,6 +190,11 @@ class ClassStepStats:
     def significant(self) -> bool:
         return bool(self.p < ALPHA)
 
+    def event_times(self) -> dict[int, EventTime]:
+        """Every recording run's time by seed, censored at its budget when it never got there."""
+        times = {seed: EventTime(float(v), True) for seed, v in zip(self.seeds, self.values, strict=True)}
+        return times | {seed: EventTime(float(budget), False) for seed, budget in self.censored}
+
     def to_json(self) -> dict[str, Any]:
         """Plain JSON data (NaN written as null)."""
 
@@ -189,11 +203,20 @@ class ClassStepStats:
             "seeds": list(self.seeds),
             "reached": len(self.values),
             "runs": self.runs,
+            "censored": [{"seed": seed, "budget": budget} for seed, budget in self.censored],
             "mean": json_number(self.mean),
             "std": json_number(self.std),
             "t": json_number(self.t),
             "p": json_number(self.p),
             "significant": self.significant,
+            "by_seed": None if self.by_seed is None else asdict(self.by_seed),
+            "gehan": None
+            if self.gehan is None
+            else {
+                "statistic": self.gehan.statistic,
+                "p_sooner": json_number(self.gehan.p_earlier),
+                "p_two_sided": json_number(self.gehan.p_two_sided),
+            },
         }
 
 
@@ -201,8 +224,14 @@ StepsOfRun = Mapping[str, int]
 """``{class: env step}`` of one run (classes where the event never happened are absent)."""
 
 
+DISCOVERY_START = "coplanar"
+"""The start type whose episodes count as discoveries in the report: the evaluation's (the paper's) start,
+so that held, stacked or below starts (``trainer.starts``) do not make a class count as found."""
+
+
 def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
-    """The env step of the run's first discovery of each class, or None when it has no ``discoveries.csv``."""
+    """The env step of the run's first discovery of each class by an episode that started coplanar
+    (:data:`DISCOVERY_START`), or None when it has no ``discoveries.csv``."""
     from hme.fetch.discoveries import read_discoveries
 
     path = RunPaths(record.path).discoveries
@@ -210,8 +239,17 @@ def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
         return None
     first: dict[str, int] = {}
     for row in read_discoveries(path):
-        first[row.label] = min(first.get(row.label, row.env_step), row.env_step)
+        if row.start == DISCOVERY_START:
+            first[row.label] = min(first.get(row.label, row.env_step), row.env_step)
     return first
+
+
+def run_budget(record: RunRecord) -> int:
+    """The env steps a run got to (its last finite ``env_steps``; 0 when it has none): a class it never got
+    to takes longer than this."""
+    steps = record.column("env_steps")
+    steps = steps[np.isfinite(steps)]
+    return int(steps[-1]) if len(steps) else 0
 
 
 def first_reach(
@@ -261,7 +299,7 @@ def class_step_table(
     """``({class: {preset: ClassStepStats}}, reference, runs that do not record the event)`` from
     ``steps_of_run`` of every run (None: the run does not record it); presets with at least one run that
     records it; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``."""
-    steps: dict[str, list[tuple[int, StepsOfRun]]] = {}
+    steps: dict[str, list[tuple[int, int, StepsOfRun]]] = {}
     missing: list[str] = []
     for name, records in groups.items():
         for record in records:
@@ -269,22 +307,32 @@ def class_step_table(
             if first is None:
                 missing.append(f"{name} seed {record.seed}")
             else:
-                steps.setdefault(name, []).append((record.seed, first))
+                steps.setdefault(name, []).append((record.seed, run_budget(record), first))
     reference = event_reference(groups, reference, list(steps))
-    found = [label for runs in steps.values() for _, first in runs for label in first]
+    found = [label for runs in steps.values() for _, _, first in runs for label in first]
     table: dict[str, dict[str, ClassStepStats]] = {}
     for label in discovery_classes(groups, found):
         row = {}
         for name, runs in steps.items():
-            hits = [(seed, first[label]) for seed, first in runs if label in first]
+            hits = [(seed, first[label]) for seed, _, first in runs if label in first]
             values = np.array([step for _, step in hits], dtype=np.int64)
-            row[name] = ClassStepStats(name, label, values, tuple(seed for seed, _ in hits), len(runs))
+            censored = tuple((seed, budget) for seed, budget, first in runs if label not in first)
+            row[name] = ClassStepStats(
+                name, label, values, tuple(seed for seed, _ in hits), len(runs), censored
+            )
         if reference is not None:
-            base = row[reference].values
+            base = row[reference]
             for name, stats in row.items():
                 if name != reference and same_setting(groups[name], groups[reference]):
-                    t, p = welch(stats.values.astype(float), base.astype(float))
-                    row[name] = replace(stats, t=t, p=p)
+                    t, p = welch(stats.values.astype(float), base.values.astype(float))
+                    times, base_times = stats.event_times(), base.event_times()
+                    row[name] = replace(
+                        stats,
+                        t=t,
+                        p=p,
+                        by_seed=sooner_by_seed(times, base_times),
+                        gehan=gehan_test(list(times.values()), list(base_times.values())),
+                    )
         table[label] = row
     return table, reference, missing
 
@@ -348,6 +396,43 @@ def class_steps_markdown(
     return "\n".join(lines) + "\n"
 
 
+def seed_steps_markdown(table: Mapping[str, Mapping[str, ClassStepStats]], reference: str | None) -> str:
+    """One row per class and preset, one column per seed: the env steps, ``> budget`` where the run never
+    got there; against the reference, how many seeds got there sooner than its seed of the same number and
+    Gehan's rank test (:mod:`hme.experiments.censored`). Classes that no run got to are left out."""
+    rows = {label: row for label, row in table.items() if any(len(s.values) for s in row.values())}
+    seeds = sorted({seed for row in rows.values() for stats in row.values() for seed in stats.event_times()})
+    header = ["class", "preset", *[f"seed {seed}" for seed in seeds]]
+    if reference is not None:
+        header.append(f"against `{reference}`")
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for label, row in rows.items():
+        for name, stats in row.items():
+            times = stats.event_times()
+            cells = [
+                ""
+                if seed not in times
+                else _steps(times[seed].time)
+                if times[seed].observed
+                else f"> {_steps(times[seed].time)}"
+                for seed in seeds
+            ]
+            if reference is not None:
+                cells.append("reference" if name == reference else _against_reference(stats))
+            lines.append(f"| {label} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _against_reference(stats: ClassStepStats) -> str:
+    if stats.by_seed is None or stats.gehan is None:
+        return "not comparable (another setting)"
+    by_seed = stats.by_seed
+    text = f"sooner in {by_seed.sooner} of {by_seed.seeds} seeds, later in {by_seed.later}"
+    if math.isnan(stats.gehan.p_earlier):
+        return text
+    return text + f"; Gehan W={stats.gehan.statistic}, p(sooner)={stats.gehan.p_earlier:.3g}"
+
+
 def plot_class_steps(
     table: Mapping[str, Mapping[str, ClassStepStats]],
     path: Path,
@@ -357,7 +442,8 @@ def plot_class_steps(
     never: str = "not reached",
     colors: Mapping[str, str] | None = None,
 ) -> Path:
-    """Env steps per class (x), one point per seed, one colour (``colors``) and offset per preset.
+    """Env steps per class (x), one point per seed, one colour (``colors``) and offset per preset; a run
+    that never got there is an open triangle at its budget.
 
     When no seed of any preset got there, the axes say ``never`` instead of standing empty."""
     labels = [label for label, row in table.items() if any(len(s.values) for s in row.values())]
@@ -367,7 +453,8 @@ def plot_class_steps(
     figure, axes = new_figure(width, 4.0)
     ax = axes[0][0]
     step = 0.8 / max(1, len(names))
-    values_drawn = []
+    values_drawn: list[int] = []
+    censored_drawn = False
     for k, name in enumerate(names):
         xs, ys = [], []
         for i, label in enumerate(labels):
@@ -377,6 +464,15 @@ def plot_class_steps(
         values_drawn += ys
         runs = next(iter(table.values()))[name].runs
         ax.scatter(xs, ys, s=18, alpha=0.8, color=colors[name], label=f"{name} (n={runs})")
+        cx, cy = [], []
+        for i, label in enumerate(labels):
+            budgets = [budget for _, budget in table[label][name].censored]
+            cx += [i - 0.4 + step * (k + 0.5)] * len(budgets)
+            cy += budgets
+        if cy:
+            values_drawn += cy
+            ax.scatter(cx, cy, s=30, marker="^", facecolors="none", edgecolors=colors[name], alpha=0.8)
+            censored_drawn = True
     if labels:
         ax.set_xticks(np.arange(len(labels)))
         ax.set_xticklabels(labels)
@@ -398,6 +494,16 @@ def plot_class_steps(
             ha="center",
             va="center",
             fontsize=13,
+        )
+    if censored_drawn:
+        ax.scatter(
+            [],
+            [],
+            s=30,
+            marker="^",
+            facecolors="none",
+            edgecolors="grey",
+            label="never got there (at its budget)",
         )
     ax.set_xlabel("class")
     ax.set_ylabel(ylabel)
@@ -426,8 +532,8 @@ DISCOVERY_REPORT = ClassStepReport(
     never="not discovered",
     ylabel="env steps at first discovery",
     figure_title="Time to first discovery (one point per seed)",
-    event="to the end of the rollout that first reached a configuration of the class stably, from each "
-    "run's `discoveries.csv`",
+    event="to the end of the first rollout of an episode that started coplanar (the evaluation's start) to "
+    "reach a configuration of the class stably, from each run's `discoveries.csv`",
     absent="No `discoveries.csv`",
 )
 COMPETENCE_REPORT = ClassStepReport(
@@ -473,6 +579,17 @@ def class_step_section(
             f"seeds that got there, * when p < {ALPHA}"
         )
     text += ".\n"
+    text += "\nSeed by seed (`> B`: the run ended at B env steps without getting there):\n\n"
+    text += seed_steps_markdown(table, reference)
+    if reference is not None:
+        text += (
+            f"\nSooner / later: seed s against `{reference}` seed s, counting only what the budgets settle "
+            "(a run that never got there is later than one that did before its budget; two such runs, or "
+            "one that got there after the other's budget, settle nothing). Gehan W: Gehan's generalized "
+            "Wilcoxon statistic over every pair of runs of the two presets (+1 sooner, -1 later, 0 not "
+            "settled), p(sooner): its exact one-sided permutation p-value (with 3 seeds a side it cannot "
+            "go below 0.05).\n"
+        )
     if missing:
         text += f"\n{spec.absent} (left out): " + ", ".join(missing) + ".\n"
     figure = plot_class_steps(
