@@ -257,3 +257,35 @@ def test_an_episode_that_starts_at_its_frontier_goal_goes_beyond_at_once(skip: b
         np.testing.assert_array_equal(goals, apart_key)
         assert social.counts["beyond_attempts"] == 0
     np.testing.assert_array_equal(batches[0].phase[~at_frontier], FRONTIER)
+
+
+def test_observe_mode_measures_progress_without_asking_and_chooses_beta(tmp_path: Path) -> None:
+    """``trainer.queries.mode=observe``: the competence estimator trains and LP is estimated every N_e
+    episodes, the agent never asks, and ``hme choose-beta`` turns the estimates into a beta."""
+    from typer.testing import CliRunner
+
+    from hme.agent.learning_progress import expected_share
+    from hme.cli import COMMAND_MODULES, app
+
+    observed = run(_config("hme-50", 3, ("trainer.queries.mode=observe",)), tmp_path / "obs", progress=False)
+    rows = read_metrics(observed.paths.metrics)
+    last = rows[-1]
+    assert last["query_proba"] == 0.0 and last["social_fraction"] == 0.0 and last["social_episodes"] == 0
+    assert last["aux/competence"] > 0 and last["lp/estimates"] >= 2
+    estimates = sorted({(row["lp/estimates"], row["lp/mean_abs"]) for row in rows[1:] if row["lp/estimates"]})
+    progress = [value for _, value in estimates]
+    for name in COMMAND_MODULES:
+        __import__(name)
+    result = CliRunner().invoke(app, ["choose-beta", str(observed.paths.root), "--share", "0.2", "--json"])
+    assert result.exit_code == 0, result.output
+    chosen = json.loads(result.output)
+    assert [e["lp_mean_abs"] for e in chosen["estimates"]] == progress
+    assert expected_share(np.array(progress), chosen["beta"]) == pytest.approx(0.2, abs=1e-6)
+    # the agent that observes is the individual agent: the same rows but for the LP columns
+    plain = run(_config("individual", 3), tmp_path / "plain", progress=False)
+    for mine, theirs in zip(_comparable(rows), _comparable(read_metrics(plain.paths.metrics)), strict=True):
+        shared = [key for key in theirs if not key.startswith(("lp/", "aux/"))]
+        assert {key: mine[key] for key in shared} == {key: theirs[key] for key in shared}
+    # a run that did not observe is refused with the way to measure
+    refused = CliRunner().invoke(app, ["choose-beta", str(plain.paths.root)])
+    assert refused.exit_code == 2 and "--set trainer.queries.mode=observe" in refused.output

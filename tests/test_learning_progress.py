@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from hme.agent.learning_progress import ActiveQueryConfig, LPAggregate, QueryProbability, query_probability
+from hme.agent.learning_progress import (
+    ActiveQueryConfig,
+    LPAggregate,
+    QueryProbability,
+    beta_for_share,
+    expected_share,
+    query_probability,
+)
 
 
 def test_formula_mean_of_absolute_change_and_signed_sum_clipped() -> None:
@@ -160,3 +167,39 @@ def test_one_batched_query_per_snapshot_without_duplicates() -> None:
     for episodes, n_known in ((0, 3), (1, 5), (2, 9)):
         tracker.update(episodes, _known(n_known), counted, rng)
     assert sizes == [3, 5, 9]  # all known goals: the previous set is a prefix, evaluated once
+
+
+def test_observe_mode_estimates_progress_and_never_asks() -> None:
+    tracker = QueryProbability(ActiveQueryConfig(mode="observe", beta=50.0, window_episodes=10))
+    active = QueryProbability(ActiveQueryConfig(mode="active", beta=50.0, window_episodes=10))
+    rng, rng_active = np.random.default_rng(5), np.random.default_rng(5)
+    assert tracker.needs_competence and tracker.metrics()["lp/estimates"] == 0.0
+    for episodes, level in ((0, 0.1), (10, 0.3), (20, 0.35)):
+        tracker.update(episodes, _known(5), _competence(level), rng)
+        active.update(episodes, _known(5), _competence(level), rng_active)
+    # the same estimates as the active tracker, P kept at 0
+    np.testing.assert_array_equal(tracker.lp_values, active.lp_values)
+    assert tracker.probability == 0.0 and active.probability > 0.0
+    assert not tracker.decide(1000, rng).any()
+    metrics = tracker.metrics()
+    assert metrics["lp/estimates"] == 2.0 and metrics["lp/mean_abs"] == active.metrics()["lp/mean_abs"]
+    assert "lp/estimates" not in active.metrics()  # the other modes' columns stay as they were
+
+
+def test_beta_for_share_solves_the_mean_query_probability() -> None:
+    # one estimate: the closed form
+    assert beta_for_share(np.array([0.02]), 0.07) == pytest.approx(-math.log(0.07) / 0.02, rel=1e-7)
+    progress = np.array([0.001, 0.01, 0.03, 0.05])
+    beta = beta_for_share(progress, 0.07)
+    assert expected_share(progress, beta) == pytest.approx(0.07, abs=1e-9)
+    assert np.mean(np.exp(-beta * progress)) == pytest.approx(0.07, abs=1e-9)
+    # slower progress needs a larger beta for the same share
+    assert beta_for_share(progress / 10, 0.07) == pytest.approx(10 * beta, rel=1e-6)
+    with pytest.raises(ValueError, match="share must be in"):
+        beta_for_share(progress, 0.0)
+    with pytest.raises(ValueError, match="no learning-progress estimate"):
+        beta_for_share(np.array([]), 0.07)
+    with pytest.raises(ValueError, match="50% of the 2 LP estimates show no progress"):
+        beta_for_share(np.array([0.0, 0.01]), 0.07)
+    with pytest.raises(ValueError, match="1-D array of finite"):
+        beta_for_share(np.array([math.nan]), 0.07)

@@ -16,9 +16,11 @@ drops.
 
 Special cases: before the first LP estimate P = 0 (the authors); beta = 0 gives P = 1 from the start,
 so the agent asks as soon as the trainer allows social episodes (after warm-up, with a stepping stone);
-beta = inf (the individual agent) never asks; ``mode = "fixed"`` keeps P at ``fixed_probability``.
-The tracker is numpy only: competence comes from a callable (e.g. a bound
-:meth:`hme.agent.competence.CompetenceEstimator.competence`).
+beta = inf (the individual agent) never asks; ``mode = "fixed"`` keeps P at ``fixed_probability``;
+``mode = "observe"`` takes the snapshots and estimates LP as ``active`` does but keeps P at 0, so a run
+measures the learning progress the query mechanism would see without ever asking (the rule that fixes
+beta before a study, :func:`beta_for_share`). The tracker is numpy only: competence comes from a
+callable (e.g. a bound :meth:`hme.agent.competence.CompetenceEstimator.competence`).
 """
 
 from __future__ import annotations
@@ -52,8 +54,10 @@ class ActiveQueryConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, ser_json_inf_nan="constants")
 
-    mode: Literal["active", "fixed"] = Field(
-        "active", description="'active': P from learning progress; 'fixed': P = fixed_probability"
+    mode: Literal["active", "fixed", "observe"] = Field(
+        "active",
+        description="'active': P from learning progress; 'fixed': P = fixed_probability; 'observe': LP "
+        "estimated as in 'active', P = 0 (measures the LP a run would see, to choose beta)",
     )
     beta: float = Field(
         50.0, ge=0.0, description="social sensitivity: 0 always asks, inf never asks (paper: 20..200)"
@@ -111,6 +115,8 @@ class QueryProbability:
     def needs_competence(self) -> bool:
         """Whether snapshots matter: active mode with 0 < beta < inf (the trainer may skip the estimator
         otherwise, except for the LP baselines, which read :meth:`goal_lp`)."""
+        if self.config.mode == "observe":
+            return True
         return self.config.mode == "active" and 0 < self.config.beta < math.inf
 
     def due(self, episodes: int) -> bool:
@@ -192,14 +198,18 @@ class QueryProbability:
         return out
 
     def metrics(self) -> dict[str, float]:
-        """``query_proba``, ``lp/mean_abs``, ``lp/sum``, ``lp/goals`` (NaN before the first estimate)."""
+        """``query_proba``, ``lp/mean_abs``, ``lp/sum``, ``lp/goals`` (NaN before the first estimate); in
+        ``observe`` mode also ``lp/estimates``, the estimates so far (tells a new estimate from a repeat)."""
         has = self.lp_values.size > 0
-        return {
+        out = {
             "query_proba": float(self.probability),
             "lp/mean_abs": float(np.abs(self.lp_values).mean()) if has else math.nan,
             "lp/sum": float(self.lp_values.sum()) if has else math.nan,
             "lp/goals": float(self.lp_values.size),
         }
+        if self.config.mode == "observe":
+            out["lp/estimates"] = float(self.n_estimates)
+        return out
 
     # ---------------------------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
@@ -238,4 +248,51 @@ class QueryProbability:
         self.n_estimates = int(state["n_estimates"])
 
 
-__all__ = ["ActiveQueryConfig", "LPAggregate", "QueryProbability", "query_probability"]
+def expected_share(progress: np.ndarray, beta: float) -> float:
+    """The share of social episodes beta gives over windows of equal length whose aggregated LP estimates
+    (``agg(LP)``, e.g. the ``lp/mean_abs`` column) are ``progress``: the mean of their query
+    probabilities."""
+    values = _estimates(progress)
+    return float(np.mean(np.clip(np.exp(-beta * values), 0.0, 1.0)))
+
+
+def beta_for_share(progress: np.ndarray, share: float, tol: float = 1e-9) -> float:
+    """The beta whose :func:`expected_share` over the measured estimates ``progress`` is ``share``: the rule
+    that fixes a study's beta from a run in ``observe`` mode (the paper: about 7 % social episodes at
+    beta = 50). Raises ValueError when no beta gets there: a share outside (0, 1), no estimate, or so many
+    windows without progress (P = 1 there at any beta) that every beta asks more often."""
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"share must be in (0, 1), got {share}")
+    values = _estimates(progress)
+    if values.size == 0:
+        raise ValueError("no learning-progress estimate to choose beta from")
+    floor = float(np.mean(values <= 0.0))
+    if floor >= share:
+        raise ValueError(
+            f"{floor:.0%} of the {values.size} LP estimates show no progress (P = 1 there at any beta), so "
+            f"no beta gives a social share of {share:.0%}"
+        )
+    low, high = 0.0, 1.0
+    while expected_share(values, high) > share:
+        low, high = high, 2.0 * high
+    while high - low > tol * high:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if expected_share(values, middle) > share else (low, middle)
+    return 0.5 * (low + high)
+
+
+def _estimates(progress: np.ndarray) -> np.ndarray:
+    values = np.asarray(progress, dtype=np.float64)
+    if values.ndim != 1 or not np.all(np.isfinite(values)):
+        raise ValueError(f"progress must be a 1-D array of finite LP estimates, got {values!r}")
+    return values
+
+
+__all__ = [
+    "ActiveQueryConfig",
+    "LPAggregate",
+    "QueryProbability",
+    "beta_for_share",
+    "expected_share",
+    "query_probability",
+]

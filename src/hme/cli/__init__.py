@@ -17,6 +17,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "hme.cli.env_commands",
     "hme.cli.demo_command",
     "hme.cli.fingerprint_command",
+    "hme.cli.beta_command",
 )
 
 

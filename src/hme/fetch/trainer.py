@@ -227,6 +227,8 @@ class FetchTrainerConfig(BaseModel):
             return "trainer.queries.beta is inf"
         if self.queries.mode == "fixed" and self.queries.fixed_probability == 0:
             return "trainer.queries.fixed_probability is 0"
+        if self.queries.mode == "observe":
+            return "trainer.queries.mode is 'observe' (learning progress measured, P = 0)"
         return None
 
 
