@@ -53,14 +53,16 @@ def choose_beta(
 ) -> None:
     """Choose beta so that P = exp(-beta * mean|LP|), averaged over the LP estimates the run measured, gives
     SHARE social episodes: the rule that fixes an HME study's beta before its runs (docs/hme_protocol.md)."""
+    import numpy as np
+
     from hme.agent.learning_progress import beta_for_share, expected_share
 
     try:
         episodes, progress = measured_progress(run)
-        beta = beta_for_share(progress, share)
+        beta = beta_for_share(np.array(progress), share)
     except ValueError as err:
         raise fail(str(err), 2) from None
-    at_paper_beta = expected_share(progress, 50.0)
+    at_paper_beta = expected_share(np.array(progress), 50.0)
     if as_json:
         typer.echo(
             json.dumps(
