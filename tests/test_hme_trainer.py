@@ -6,6 +6,7 @@ the small settings of the individual trainer's tests.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from pathlib import Path
@@ -15,6 +16,7 @@ import pytest
 
 from fetch_settings import SMALL_HME, comparable_rows, run_whole_and_split
 from hme.config.presets import resolve
+from hme.fetch.proposals import read_proposals
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
 
@@ -165,6 +167,48 @@ def test_resume_with_social_episodes_and_active_queries(preset: str, tmp_path: P
     assert 0.0 < last["query_proba"] < 1.0
     for column in ("discovered/S2", "ended/C1", "proposed/C1", "stepping_stones", "internalized_goals"):
         assert column in last
+    # the first proposal of each configuration is logged, and the resumed run logs the same rows
+    assert (split_dir / "proposals.csv").read_text() == whole.paths.proposals.read_text()
+    assert len(read_proposals(whole.paths.proposals)) >= 1
+
+
+def test_proposals_log_first_proposals_of_a_run_that_asks(tmp_path: Path) -> None:
+    """``proposals.csv`` of an always-asking run: one row per configuration, in the order first proposed,
+    with its class, kind and the clock of the run; every logged goal was internalized. A run that never
+    asks writes no file."""
+    from hme.goals.evaluation import CLASS_NAMES
+    from hme.train.run_dir import load_checkpoint
+
+    result = run(_config("social", 2), tmp_path / "social", progress=False)
+    rows = read_proposals(result.paths.proposals)
+    metrics = read_metrics(result.paths.metrics)
+    codes = [row.configuration for row in rows]
+    assert len(codes) == len(set(codes)) >= 2
+    assert {row.kind for row in rows} == {"frontier", "beyond"}
+    assert all(row.label in (*CLASS_NAMES, "other") for row in rows)
+    for earlier, later in itertools.pairwise(rows):
+        assert (earlier.epoch, earlier.episode, earlier.env_step) <= (
+            later.epoch,
+            later.episode,
+            later.env_step,
+        )
+    by_epoch = {int(row["epoch"]): row for row in metrics}
+    for row in rows:
+        assert 1 <= row.epoch <= 2 and row.env_step <= by_epoch[row.epoch]["env_steps"]
+        assert row.episode <= by_epoch[row.epoch]["episodes"]
+        if row.epoch > 1:  # proposed after the previous epoch's end
+            assert row.env_step > by_epoch[row.epoch - 1]["env_steps"]
+    # the logged configurations are exactly the goals the memory marks as told by the partner
+    memory = load_checkpoint(result.paths.latest)["trainer"]["memory"]
+    told = {key for key, flag in zip(memory["keys"], memory["told"], strict=True) if flag}
+    assert set(codes) == told
+    # a class count of the log never exceeds the proposals of that class the metrics count
+    for name in CLASS_NAMES:
+        column = f"proposed/{name}"
+        if column in metrics[-1]:
+            assert sum(row.label == name for row in rows) <= metrics[-1][column]
+    individual = run(_config("individual", 1), tmp_path / "individual", progress=False)
+    assert not individual.paths.proposals.exists()
 
 
 def test_report_table2_matches_the_runs(tmp_path: Path) -> None:

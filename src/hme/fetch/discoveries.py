@@ -46,7 +46,10 @@ DISCOVERY_COLUMNS: tuple[str, ...] = (
     "source",
     "start",
 )
-OPTIONAL_COLUMNS: dict[str, str] = {"start": "coplanar"}
+DISCOVERY_START = "coplanar"
+"""The start type whose episodes count as discoveries in reports: the evaluation's (the paper's), so that
+held, stacked or below starts (``trainer.starts``) do not make a configuration count as found."""
+OPTIONAL_COLUMNS: dict[str, str] = {"start": DISCOVERY_START}
 """Columns that older files lack, and the value they read as."""
 WARMUP = "warmup"
 """The ``source`` of rollouts of the random-action warm-up."""
@@ -147,6 +150,7 @@ def read_discoveries(path: Path) -> list[Discovery]:
 
 __all__ = [
     "DISCOVERY_COLUMNS",
+    "DISCOVERY_START",
     "OPTIONAL_COLUMNS",
     "SOURCES",
     "WARMUP",

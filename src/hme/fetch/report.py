@@ -224,15 +224,10 @@ StepsOfRun = Mapping[str, int]
 """``{class: env step}`` of one run (classes where the event never happened are absent)."""
 
 
-DISCOVERY_START = "coplanar"
-"""The start type whose episodes count as discoveries in the report: the evaluation's (the paper's) start,
-so that held, stacked or below starts (``trainer.starts``) do not make a class count as found."""
-
-
 def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
     """The env step of the run's first discovery of each class by an episode that started coplanar
-    (:data:`DISCOVERY_START`), or None when it has no ``discoveries.csv``."""
-    from hme.fetch.discoveries import read_discoveries
+    (:data:`hme.fetch.discoveries.DISCOVERY_START`), or None when it has no ``discoveries.csv``."""
+    from hme.fetch.discoveries import DISCOVERY_START, read_discoveries
 
     path = RunPaths(record.path).discoveries
     if not path.is_file():
@@ -718,6 +713,8 @@ def _class_curves(
 def fetch_sections(context: ReportContext) -> list[ReportSection]:
     """Table 2 and Figures 2a, 2b, 3, 4, 5, written into the report directory."""
     groups, reference, x, out = context.groups, context.reference, context.x, context.out_dir
+    from hme.fetch.proposal_report import proposals_section
+
     if not groups:
         return []
     colors = colors_for(groups, context.colors)
@@ -727,6 +724,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         _discoveries_section(groups, x, out, colors),
         discovery_section(groups, reference, out, colors),
         competence_section(groups, reference, out, colors),
+        proposals_section(groups, out),
         _figure4_section(groups, x, out),
     ]
 

@@ -37,6 +37,7 @@ if TYPE_CHECKING:
 
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.learning_progress import QueryProbability
+    from hme.fetch.proposals import ProposalKind, ProposalLog
 
     EnsembleQ = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
     """``(obs (R, O), achieved (R, D), goals (R, C, D)) -> (E, R, C)`` member Q-values."""
@@ -173,6 +174,9 @@ class SocialEpisodes:
         """Set by the trainer when training starts are not all coplanar: the start types whose ended
         episodes are also counted apart (``ended/<start>/<class>``)."""
         self.ended_by_start = np.zeros((len(START_NAMES), len(CLASS_NAMES) + 1), dtype=np.int64)
+        self.proposals: ProposalLog | None = None
+        """Set by the trainer of a run that can ask: the first proposal of each configuration
+        (``proposals.csv``, :mod:`hme.fetch.proposals`)."""
 
     # ------------------------------------------------------------------------------ the runner's hooks
     def observe(self, final_configurations: np.ndarray) -> None:
@@ -275,17 +279,17 @@ class SocialEpisodes:
 
     def _first_goal(self) -> Hashable | None:
         if not self.config.beyond_only:
-            return self._tell(self.partner.propose_frontier())
+            return self._tell(self.partner.propose_frontier(), "frontier")
         stones = self.partner.stepping_stones()
         if not stones:
             return None
         stone = stones[int(self.rng.integers(len(stones)))]
-        return self._tell(self.partner.propose_beyond(stone))
+        return self._tell(self.partner.propose_beyond(stone), "beyond")
 
     def beyond(self, configuration: np.ndarray) -> Hashable | None:
         """The beyond goal key from the (D,) configuration the agent reached at the frontier, or None."""
         self.counts["beyond_attempts"] += 1
-        return self._tell(self.partner.propose_beyond(configuration))
+        return self._tell(self.partner.propose_beyond(configuration), "beyond")
 
     def go_beyond(self, configuration: np.ndarray) -> tuple[Hashable, int] | None:
         """The beyond goal key from the (D,) configuration the agent is at and the phase of the rollout that
@@ -300,14 +304,17 @@ class SocialEpisodes:
         index = int(self.memory.indices_of([key])[0])
         return CONSOLIDATION if index >= 0 and bool(self.memory.reached[index]) else BEYOND
 
-    def _tell(self, node: Any) -> Hashable | None:
-        """Internalize a proposed goal-space node (if enabled); its packed code is the goal key."""
+    def _tell(self, node: Any, kind: ProposalKind) -> Hashable | None:
+        """Internalize a proposed goal-space node (if enabled) and log its first proposal (if logged); its
+        packed code is the goal key."""
         if node is None:
             return None
         vector = node.to_array()[None].astype(np.int8)
         key = int(pack_configurations(vector, check=False)[0])
         if self.config.internalization:
             self.memory.internalize([key], vector)
+        if self.proposals is not None:
+            self.proposals.propose(key, kind, self.counts["episodes"])
         return key
 
     def episodes_ended(
@@ -369,6 +376,7 @@ class SocialEpisodes:
             "counts": dict(self.counts),
             "ended": self.ended.copy(),
             "ended_by_start": self.ended_by_start.copy(),
+            **({} if self.proposals is None else {"proposals": self.proposals.state_dict()}),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -383,6 +391,8 @@ class SocialEpisodes:
             ended = np.array(state["ended_by_start"], dtype=np.int64)
             self.ended_by_start = np.zeros_like(self.ended_by_start)
             self.ended_by_start[: ended.shape[0]] = ended
+        if self.proposals is not None and "proposals" in state:  # older checkpoints log afresh
+            self.proposals.load_state_dict(state["proposals"])
 
 
 __all__ = [

@@ -47,6 +47,7 @@ from hme.fetch.diagnostics import positives_by_class
 from hme.fetch.discoveries import WARMUP, DiscoveryLog
 from hme.fetch.episodes import CycleCounts, EpisodeRunner, PlannerSettings, Profile, RolloutBatch
 from hme.fetch.evaluation import EVAL_OPTIONS, EvalSettings, Evaluator
+from hme.fetch.proposals import ProposalLog
 from hme.fetch.social import INDIVIDUAL, PHASE_NAMES, GoalSourceConfig, SocialConfig, SocialEpisodes
 from hme.fetch.starts import COPLANAR, START_NAMES, StartSampler, StartsConfig
 from hme.partners.registry import PartnerSetup, build_partner
@@ -403,6 +404,10 @@ class FetchTrainer:
         self.discoveries = DiscoveryLog(
             None if context.paths is None else context.paths.discoveries, s.n_blocks
         )
+        if s.never_queries() is None:  # a run that can ask logs what its partner proposes
+            self.social.proposals = ProposalLog(
+                None if context.paths is None else context.paths.proposals, s.n_blocks
+            )
         self._warming_up = False
         self._cycle_env_steps = 0  # env steps stored in the running cycle, not yet in counters["env_steps"]
         self.on_cycle: CycleCallback | None = None  # the runner's progress line (Trainer protocol)
@@ -446,6 +451,8 @@ class FetchTrainer:
             starts, goals, ends = batch.codes()
             stable = batch.stable
             self._cycle_env_steps += batch.action.shape[0] * batch.action.shape[1]
+            if self.social.proposals is not None:
+                self.social.proposals.stamp(self.counters["env_steps"] + self._cycle_env_steps)
             start = np.zeros(len(stable), dtype=np.int8) if batch.start is None else batch.start
             known = stable if self.settings.starts.goals_from == "all" else stable & (start == COPLANAR)
             if known.any():
@@ -578,6 +585,8 @@ class FetchTrainer:
                 self.on_cycle(done, cycles, "cycles")
         self.runner.settle()
         self.discoveries.flush(epoch)
+        if self.social.proposals is not None:
+            self.social.proposals.flush(epoch, self.counters["env_steps"])
         losses = {key: float(np.mean(values)) for key, values in sorted(self._losses.items())}
         self._losses = {}
         self._check_critic(epoch, losses)

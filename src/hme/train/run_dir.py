@@ -5,6 +5,7 @@ Layout of a run directory::
     config.json            the resolved RunConfig
     metrics.csv            one row per evaluation (epoch 0 = before training)
     discoveries.csv        Fetch: one row per configuration first reached stably (hme.fetch.discoveries)
+    proposals.csv          Fetch, runs that ask: a row per configuration first proposed (hme.fetch.proposals)
     status.json            epoch of the latest checkpoint, the budget, finished or not
     log.txt                the run's log
     tensorboard/           TensorBoard events (every metrics column, global_step = epoch)
@@ -67,6 +68,10 @@ class RunPaths:
     @property
     def discoveries(self) -> Path:
         return self.root / "discoveries.csv"
+
+    @property
+    def proposals(self) -> Path:
+        return self.root / "proposals.csv"
 
     @property
     def status(self) -> Path:

@@ -258,7 +258,12 @@ def _run_logged(
     metrics = MetricsFile(paths.metrics)
     checkpoint, source = plan.checkpoint, plan.source
     start_epoch = -1 if checkpoint is None else int(checkpoint["epoch"])
-    for name, table in (("metrics", metrics), ("discoveries", MetricsFile(paths.discoveries))):
+    tables = (
+        ("metrics", metrics),
+        ("discoveries", MetricsFile(paths.discoveries)),
+        ("proposals", MetricsFile(paths.proposals)),
+    )
+    for name, table in tables:
         dropped = table.truncate_after(start_epoch)
         if dropped:
             logger.info(
