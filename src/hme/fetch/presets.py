@@ -188,6 +188,11 @@ def hme(scale: Scale, beta: float = 50.0) -> dict[str, Any]:
     return _with_social(individual(scale), scale, queries={"mode": "active", "beta": beta})
 
 
+def hme_integer_beta(scale: Scale, beta: str) -> dict[str, Any]:
+    """``hme-<beta>`` for a beta other than the paper's: the HME preset with that social sensitivity."""
+    return hme(scale, float(int(beta)))
+
+
 def social(scale: Scale) -> dict[str, Any]:
     """Always asks (beta = 0), on the oracle goal space (paper A.2)."""
     return _with_social(
@@ -255,6 +260,13 @@ def _register_hme() -> None:
             partial(hme, beta=float(beta)),
             f"HME: active queries with beta = {beta}, minimal goal space (paper Table 2).",
         )
+    register_preset_family(
+        r"hme-(?P<beta>\d+)",
+        "fetch",
+        hme_integer_beta,
+        "HME with active queries at any integer beta, e.g. one chosen by `hme choose-beta`.",
+        "hme-35",
+    )
     register_preset("social", "fetch", social, "Always asks the partner (beta = 0), oracle goal space.")
     register_preset(
         "hme-50-no-internalization",
