@@ -123,29 +123,42 @@ class Discovery:
     start: str = "coplanar"
 
 
-def read_discoveries(path: Path) -> list[Discovery]:
-    """``discoveries.csv`` (or a run directory holding one) as :class:`Discovery` rows, in file order."""
+def read_log_rows(
+    path: Path, file_name: str, columns: tuple[str, ...], optional: dict[str, str] | None = None
+) -> list[dict[str, str]]:
+    """The rows of a per-configuration log (``discoveries.csv``, ``proposals.csv``; ``path`` the file or the
+    run directory holding ``file_name``) as text, the ``optional`` columns an older file lacks filled with
+    their defaults; RunDirError when the file or a required column is missing."""
     path = Path(path)
     if path.is_dir():
-        path = RunPaths(path).discoveries
+        path = path / file_name
     if not path.is_file():
         raise RunDirError(f"{path} does not exist")
     table = MetricsFile(path)
-    missing = [c for c in DISCOVERY_COLUMNS if c not in table.columns and c not in OPTIONAL_COLUMNS]
+    optional = optional or {}
+    missing = [c for c in columns if c not in table.columns and c not in optional]
     if missing:
         raise RunDirError(f"{path} lacks the column(s) {', '.join(missing)}")
     return [
-        Discovery(
-            int(row["epoch"]),
-            int(row["episode"]),
-            int(row["env_step"]),
-            int(row["configuration"]),
-            row["class"],
-            row["source"],
-            row.get("start") or OPTIONAL_COLUMNS["start"],
-        )
-        for row in table.read_raw()
+        {**optional, **{k: v for k, v in row.items() if v or k not in optional}} for row in table.read_raw()
     ]
+
+
+def logged_configuration(row: dict[str, str]) -> tuple[int, int, int, int, str]:
+    """The columns every per-configuration log starts with: epoch, episode, env step, code and class."""
+    return (
+        int(row["epoch"]),
+        int(row["episode"]),
+        int(row["env_step"]),
+        int(row["configuration"]),
+        row["class"],
+    )
+
+
+def read_discoveries(path: Path) -> list[Discovery]:
+    """``discoveries.csv`` (or a run directory holding one) as :class:`Discovery` rows, in file order."""
+    rows = read_log_rows(path, RunPaths(Path()).discoveries.name, DISCOVERY_COLUMNS, OPTIONAL_COLUMNS)
+    return [Discovery(*logged_configuration(row), row["source"], row["start"]) for row in rows]
 
 
 __all__ = [
@@ -157,5 +170,7 @@ __all__ = [
     "Discovery",
     "DiscoveryLog",
     "class_labels",
+    "logged_configuration",
     "read_discoveries",
+    "read_log_rows",
 ]

@@ -29,8 +29,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hme.fetch.discoveries import class_labels
-from hme.train.run_dir import MetricsFile, RunDirError, RunPaths
+from hme.fetch.discoveries import class_labels, logged_configuration, read_log_rows
+from hme.train.run_dir import MetricsFile, RunPaths
 
 PROPOSAL_COLUMNS: tuple[str, ...] = ("epoch", "episode", "env_step", "configuration", "class", "kind")
 ProposalKind = Literal["frontier", "beyond"]
@@ -104,26 +104,8 @@ class Proposal:
 
 def read_proposals(path: Path) -> list[Proposal]:
     """``proposals.csv`` (or a run directory holding one) as :class:`Proposal` rows, in file order."""
-    path = Path(path)
-    if path.is_dir():
-        path = RunPaths(path).proposals
-    if not path.is_file():
-        raise RunDirError(f"{path} does not exist")
-    table = MetricsFile(path)
-    missing = [c for c in PROPOSAL_COLUMNS if c not in table.columns]
-    if missing:
-        raise RunDirError(f"{path} lacks the column(s) {', '.join(missing)}")
-    return [
-        Proposal(
-            int(row["epoch"]),
-            int(row["episode"]),
-            int(row["env_step"]),
-            int(row["configuration"]),
-            row["class"],
-            row["kind"],
-        )
-        for row in table.read_raw()
-    ]
+    rows = read_log_rows(path, RunPaths(Path()).proposals.name, PROPOSAL_COLUMNS)
+    return [Proposal(*logged_configuration(row), row["kind"]) for row in rows]
 
 
 __all__ = ["PROPOSAL_COLUMNS", "PROPOSAL_KINDS", "Proposal", "ProposalLog", "read_proposals"]
