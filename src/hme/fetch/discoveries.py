@@ -62,18 +62,35 @@ def class_labels(codes: np.ndarray, n_blocks: int) -> list[str]:
     return [CLASS_NAMES[i] if i >= 0 else OTHER_CLASS for i in ids]
 
 
-class DiscoveryLog:
-    """The rows of ``discoveries.csv`` of one run: recorded per rollout, written once per epoch.
+class EpochLog:
+    """Rows about configurations kept during an epoch and appended to a run's CSV file at its end.
 
     Args:
         path: the file, or None to keep nothing (a trainer built without a run directory).
         n_blocks: blocks of the configurations (for their classes).
     """
 
+    columns: tuple[str, ...] = ()
+    """The file's header (``epoch`` first)."""
+
     def __init__(self, path: Path | None, n_blocks: int) -> None:
         self.path = None if path is None else Path(path)
         self.n_blocks = n_blocks
         self.pending: list[dict[str, Any]] = []
+
+    def _write(self, epoch: int) -> int:
+        """Append the kept rows under ``epoch`` (the header alone when the file is new and there are none);
+        returns how many were written."""
+        rows, self.pending = [{"epoch": epoch, **row} for row in self.pending], []
+        if self.path is not None:
+            MetricsFile(self.path, self.columns).extend([{c: row[c] for c in self.columns} for row in rows])
+        return len(rows)
+
+
+class DiscoveryLog(EpochLog):
+    """The rows of ``discoveries.csv`` of one run: recorded per rollout, written once per epoch."""
+
+    columns = DISCOVERY_COLUMNS
 
     def record(
         self,
@@ -102,12 +119,8 @@ class DiscoveryLog:
             )
 
     def flush(self, epoch: int) -> int:
-        """Append the kept rows under ``epoch`` (the header alone when the file is new and there are none);
-        returns how many were written."""
-        rows, self.pending = [{"epoch": epoch, **row} for row in self.pending], []
-        if self.path is not None:
-            MetricsFile(self.path, DISCOVERY_COLUMNS).extend(rows)
-        return len(rows)
+        """Append the kept rows under ``epoch``; returns how many were written."""
+        return self._write(epoch)
 
 
 @dataclass(frozen=True)
@@ -169,6 +182,7 @@ __all__ = [
     "WARMUP",
     "Discovery",
     "DiscoveryLog",
+    "EpochLog",
     "class_labels",
     "logged_configuration",
     "read_discoveries",

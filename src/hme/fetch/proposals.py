@@ -29,28 +29,23 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hme.fetch.discoveries import class_labels, logged_configuration, read_log_rows
-from hme.train.run_dir import MetricsFile, RunPaths
+from hme.fetch.discoveries import EpochLog, class_labels, logged_configuration, read_log_rows
+from hme.train.run_dir import RunPaths
 
 PROPOSAL_COLUMNS: tuple[str, ...] = ("epoch", "episode", "env_step", "configuration", "class", "kind")
 ProposalKind = Literal["frontier", "beyond"]
 PROPOSAL_KINDS: tuple[str, ...] = ("frontier", "beyond")
 
 
-class ProposalLog:
+class ProposalLog(EpochLog):
     """The rows of ``proposals.csv`` of one run: the first proposal of each configuration, stamped with the
-    env steps at the end of its rollout, written once per epoch.
+    env steps at the end of its rollout, written once per epoch."""
 
-    Args:
-        path: the file, or None to keep nothing (a trainer built without a run directory).
-        n_blocks: blocks of the configurations (for their classes).
-    """
+    columns = PROPOSAL_COLUMNS
 
     def __init__(self, path: Path | None, n_blocks: int) -> None:
-        self.path = None if path is None else Path(path)
-        self.n_blocks = n_blocks
+        super().__init__(path, n_blocks)
         self.logged: set[int] = set()
-        self.pending: list[dict[str, Any]] = []
         self._unstamped = 0  # rows at the end of ``pending`` still waiting for their rollout's env steps
 
     def propose(self, code: int, kind: ProposalKind, episode: int) -> None:
@@ -75,12 +70,7 @@ class ProposalLog:
     def flush(self, epoch: int, env_step: int) -> int:
         """Append the kept rows under ``epoch`` (rows still unstamped get ``env_step``); returns how many."""
         self.stamp(env_step)
-        rows, self.pending = [{"epoch": epoch, **row} for row in self.pending], []
-        if self.path is not None:
-            MetricsFile(self.path, PROPOSAL_COLUMNS).extend(
-                [{column: row[column] for column in PROPOSAL_COLUMNS} for row in rows]
-            )
-        return len(rows)
+        return self._write(epoch)
 
     def state_dict(self) -> dict[str, Any]:
         return {"logged": np.array(sorted(self.logged), dtype=np.int64)}
