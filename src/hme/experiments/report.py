@@ -41,6 +41,7 @@ DEFAULT_METRICS: tuple[str, ...] = (
     "coverage",
     "known_goals",
     "social_fraction",
+    "query_proba",
     "stepping_stones",
 )
 
