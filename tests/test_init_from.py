@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -97,3 +99,53 @@ def test_object_statistics_are_pooled_over_objects() -> None:
     assert np.allclose(mapped.std[4:].reshape(5, 3), objects.std(axis=0), rtol=1e-4)
     with pytest.raises(ValueError, match="3 objects need 13"):
         map_object_statistics(source.state_dict(), 4, 3, 3, 5)
+
+
+def test_a_sweep_starts_each_seed_from_its_own_source(tmp_path: Path) -> None:
+    """``hme sweep --init-from sources/seed{seed}``: seed s of every preset starts from source seed s (the
+    sources differ in length, so their env steps tell them apart); a template without ``{seed}`` and a
+    missing source are refused before any run starts."""
+    from hme.config.run import ConfigError as SweepConfigError
+    from hme.experiments.sweep import JobResult, RunJob, execute_job, sweep
+
+    class Serial:
+        def run(self, jobs: Sequence[RunJob], on_result: Callable[[JobResult], None]) -> list[JobResult]:
+            return [execute_job(job) for job in jobs]
+
+    sources = tmp_path / "sources"
+    steps = []
+    for seed, epochs in ((0, 1), (1, 2)):
+        source = run(
+            resolve("individual", "tiny", SMALL_FETCH, seed=seed, epochs=epochs), sources / f"seed{seed}"
+        )
+        steps.append(read_metrics(source.paths.metrics)[-1]["env_steps"])
+    assert steps[0] != steps[1]
+    options = [*SMALL_FETCH, "trainer.n_blocks=3"]
+    out = tmp_path / "sweep"
+    results = sweep(
+        ["individual"],
+        2,
+        out,
+        scale="tiny",
+        overrides=options,
+        epochs=0,
+        backend=Serial(),
+        init_from=str(sources / "seed{seed}"),
+    )
+    assert [r.status for r in results] == ["finished", "finished"], [r.message for r in results]
+    for seed in (0, 1):
+        first = read_metrics(out / "individual" / f"seed{seed}" / "metrics.csv")[0]
+        assert first["env_steps"] == steps[seed]
+    assert json.loads((out / "sweep.json").read_text())["init_from"] == str(sources / "seed{seed}")
+    with pytest.raises(SweepConfigError, match=r"must name each seed's source with \{seed\}"):
+        sweep(["individual"], 1, tmp_path / "a", scale="tiny", overrides=options, init_from=str(sources))
+    with pytest.raises(SweepConfigError, match="not a run directory"):
+        sweep(
+            ["individual"],
+            3,
+            tmp_path / "b",
+            scale="tiny",
+            overrides=options,
+            init_from=str(sources / "seed{seed}"),
+        )
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

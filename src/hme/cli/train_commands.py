@@ -301,6 +301,14 @@ def sweep_command(
             help="GPUs a Ray run asks for, fractions allowed (default 1 with --device cuda, else 0).",
         ),
     ] = None,
+    init_from: Annotated[
+        str | None,
+        typer.Option(
+            "--init-from",
+            help="Start seed s of every preset from the run DIR names with {seed} replaced by s (e.g. "
+            "sources/seed{seed}; a curriculum step, as hme train --init-from).",
+        ),
+    ] = None,
 ) -> None:
     """Run presets x seeds; re-running skips finished runs and resumes interrupted ones.
 
@@ -335,6 +343,7 @@ def sweep_command(
             device=device,
             backend=chosen,
             on_result=report,
+            init_from=init_from,
         )
     )
     failed = [r for r in results if r.status == "failed"]

@@ -20,8 +20,12 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from hme.config.presets import resolve
-from hme.config.run import config_differences, from_json_dict, to_json_dict
+from hme.config.run import ConfigError, config_differences, from_json_dict, to_json_dict
+from hme.train.init_from import load_init_source
 from hme.train.run_dir import read_config_json, read_json, read_status, write_json
+
+SEED_FIELD = "{seed}"
+"""The placeholder of ``--init-from`` templates that each run's seed replaces."""
 
 JobStatus = Literal["finished", "skipped", "failed"]
 
@@ -88,8 +92,16 @@ def plan_sweep(
     overrides: Sequence[str] = (),
     epochs: int | None = None,
     device: str | None = None,
+    init_from: str | None = None,
 ) -> list[RunJob]:
-    """Resolve every (preset, seed) config; raises ConfigError before anything runs."""
+    """Resolve every (preset, seed) config; raises ConfigError before anything runs. ``init_from``: a
+    directory template with ``{seed}`` (:data:`SEED_FIELD`), seed s of every preset starting from the run
+    it names for s (``hme train --init-from``), every source checked here."""
+    if init_from is not None and SEED_FIELD not in init_from:
+        raise ConfigError(
+            f"--init-from {init_from!r} must name each seed's source with {SEED_FIELD}, e.g. "
+            f"sources/seed{SEED_FIELD} (seed s of every preset starts from the source run of seed s)"
+        )
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
     if not presets:
@@ -99,7 +111,11 @@ def plan_sweep(
     jobs = []
     for preset in presets:
         for seed in range(seeds):
-            config = resolve(preset, scale, overrides, seed=seed, epochs=epochs, device=device)
+            options = list(overrides)
+            if init_from is not None:
+                options.append(f"init_from={Path(init_from.replace(SEED_FIELD, str(seed))).resolve()}")
+            config = resolve(preset, scale, options, seed=seed, epochs=epochs, device=device)
+            load_init_source(config)  # a missing or incompatible source fails the sweep before it runs
             jobs.append(RunJob(preset, seed, Path(out_dir) / preset / f"seed{seed}", to_json_dict(config)))
     return jobs
 
@@ -136,14 +152,20 @@ def execute_job(job: RunJob) -> JobResult:
 
 
 def record_sweep(
-    out_dir: Path, presets: Sequence[str], seeds: int, scale: str, overrides: Sequence[str]
+    out_dir: Path,
+    presets: Sequence[str],
+    seeds: int,
+    scale: str,
+    overrides: Sequence[str],
+    init_from: str | None = None,
 ) -> None:
     """Write ``DIR/sweep.json``; presets of earlier sweeps in the same directory keep their order first."""
     path = Path(out_dir) / "sweep.json"
     previous = read_json(path) if path.is_file() else {}
     ordered = list(previous.get("presets", []))
     ordered += [preset for preset in presets if preset not in ordered]
-    write_json(path, {"presets": ordered, "seeds": seeds, "scale": scale, "overrides": list(overrides)})
+    record = {"presets": ordered, "seeds": seeds, "scale": scale, "overrides": list(overrides)}
+    write_json(path, record | ({} if init_from is None else {"init_from": init_from}))
 
 
 def sweep(
@@ -157,11 +179,21 @@ def sweep(
     device: str | None = None,
     backend: Backend | None = None,
     on_result: Callable[[JobResult], None] = lambda result: None,
+    init_from: str | None = None,
 ) -> list[JobResult]:
     """Plan and run a sweep (default backend: :class:`LocalProcessBackend` with one worker)."""
-    jobs = plan_sweep(presets, seeds, out_dir, scale=scale, overrides=overrides, epochs=epochs, device=device)
+    jobs = plan_sweep(
+        presets,
+        seeds,
+        out_dir,
+        scale=scale,
+        overrides=overrides,
+        epochs=epochs,
+        device=device,
+        init_from=init_from,
+    )
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    record_sweep(out_dir, presets, seeds, scale, overrides)
+    record_sweep(out_dir, presets, seeds, scale, overrides, init_from)
     backend = backend or LocalProcessBackend()
     results, pending = [], []
     for job in jobs:  # settle finished and conflicting runs here, without starting a process
