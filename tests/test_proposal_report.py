@@ -46,10 +46,18 @@ def test_report_counts_what_was_proposed_and_what_the_agent_reached(tmp_path: Pa
     assert "## Fetch: the partner's proposals" in markdown
     assert "| hme-50 | C1 | 2 | 0.5 (1, 0) | 0.5 (1, 0) | 0 | - |" in markdown
     assert "| hme-50 | S2 | 2 | 1.5 (2, 1) | 1 | 1 | 2e+03 |" in markdown  # median of 3000 and 1000
-    assert "| individual |" not in markdown.split("## Fetch: the partner's proposals")[1].split("##")[0]
+    section = markdown.split("## Fetch: the partner's proposals")[1].split("\n## ")[0]
+    counts = section.split("| configuration |")[0]
+    assert "| individual |" not in counts  # the individual agent proposes nothing
+    # every run, the individual agent's too, timed on the configurations any partner proposed
+    assert "| 200 (S2) | hme-50 | 4e+03 | 1.8e+03 | sooner in 1 of 1 seeds, later in 0; Gehan W=2" in section
+    assert "| 200 (S2) | individual | > 1e+04 |  | reference |" in section
+    assert "| 100 (C1) | individual | 300 |  | reference |" in section
+    assert "300 (S2)" not in section  # proposed, never reached by any run
     data = json.loads((report.parent / "proposals.json").read_text())
-    assert [run["seed"] for run in data["hme-50"]] == [0, 1]
-    first = {item["configuration"]: item for item in data["hme-50"][0]["proposed"]}
+    assert [run["seed"] for run in data["runs"]["hme-50"]] == [0, 1]
+    assert data["reach"]["200 (S2)"]["individual"]["censored"] == [{"seed": 0, "budget": 10000}]
+    first = {item["configuration"]: item for item in data["runs"]["hme-50"][0]["proposed"]}
     assert first[300]["reached_at"] is None and first[200]["reached_at"] == 4000
     assert first[100] == {
         "configuration": 100,

@@ -20,6 +20,7 @@ import numpy as np
 
 from hme.experiments.report import ReportSection, RunRecord
 from hme.fetch.discoveries import DISCOVERY_START
+from hme.fetch.report import ClassStepStats, class_step_table, seed_steps_markdown
 from hme.goals.evaluation import CLASS_NAMES
 from hme.partners.simulated import OTHER_CLASS
 from hme.train.run_dir import RunPaths, write_json
@@ -43,20 +44,62 @@ class ProposedConfiguration:
         return self.reached_at is not None and self.reached_at >= self.proposed_at
 
 
+def first_coplanar_reaches(record: RunRecord) -> dict[int, int] | None:
+    """The env step of the run's first stable reach of each configuration from a coplanar start, or None
+    when it has no ``discoveries.csv``."""
+    from hme.fetch.discoveries import read_discoveries
+
+    path = RunPaths(record.path).discoveries
+    if not path.is_file():
+        return None
+    reached: dict[int, int] = {}
+    for row in read_discoveries(path):
+        if row.start == DISCOVERY_START:
+            reached[row.configuration] = min(reached.get(row.configuration, row.env_step), row.env_step)
+    return reached
+
+
+def configuration_label(code: int, label: str) -> str:
+    """How a proposed configuration is named in the tables: its packed code and its class."""
+    return f"{code} ({label})"
+
+
+def proposal_reach_table(
+    groups: Mapping[str, Sequence[RunRecord]],
+    runs: Mapping[str, Sequence[RunProposals]],
+    reference: str | None,
+) -> tuple[dict[str, dict[str, ClassStepStats]], str | None]:
+    """Env steps until every run of every preset (the individual agent's included) first reached each
+    configuration any partner proposed, from a coplanar start (censored at its budget when never), and
+    the seed-by-seed and rank comparisons against the individual agent."""
+    proposed: dict[int, str] = {}
+    for per_run in runs.values():
+        for _, items in per_run:
+            for item in items:
+                proposed.setdefault(item.configuration, item.label)
+    order = {name: index for index, name in enumerate((*CLASS_NAMES, OTHER_CLASS))}
+    codes = sorted(proposed, key=lambda code: (order.get(proposed[code], len(order)), code))
+    names = {configuration_label(code, proposed[code]): code for code in codes}
+
+    def steps_of_run(record: RunRecord) -> dict[str, int] | None:
+        reached = first_coplanar_reaches(record)
+        if reached is None:
+            return None
+        return {name: reached[code] for name, code in names.items() if code in reached}
+
+    table, reference, _ = class_step_table(groups, reference, steps_of_run, labels=list(names))
+    return table, reference
+
+
 def proposed_configurations(record: RunRecord) -> list[ProposedConfiguration] | None:
     """The run's proposed configurations with their first coplanar-start reach, or None when it has no
     ``proposals.csv``."""
-    from hme.fetch.discoveries import read_discoveries
     from hme.fetch.proposals import read_proposals
 
     paths = RunPaths(record.path)
     if not paths.proposals.is_file():
         return None
-    reached: dict[int, int] = {}
-    if paths.discoveries.is_file():
-        for row in read_discoveries(paths.discoveries):
-            if row.start == DISCOVERY_START:
-                reached[row.configuration] = min(reached.get(row.configuration, row.env_step), row.env_step)
+    reached = first_coplanar_reaches(record) or {}
     return [
         ProposedConfiguration(
             row.configuration, row.label, row.kind, row.env_step, reached.get(row.configuration)
@@ -112,8 +155,10 @@ def proposals_markdown(runs: Mapping[str, Sequence[RunProposals]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def proposals_section(groups: Mapping[str, Sequence[RunRecord]], out: Path) -> ReportSection:
-    """The table and ``proposals.json`` of the runs that log proposals (none: a one-line note)."""
+def proposals_section(
+    groups: Mapping[str, Sequence[RunRecord]], out: Path, reference: str | None = None
+) -> ReportSection:
+    """The tables and ``proposals.json`` of the runs that log proposals (none: a one-line note)."""
     runs: dict[str, list[RunProposals]] = {}
     for name, records in groups.items():
         for record in records:
@@ -144,7 +189,17 @@ def proposals_section(groups: Mapping[str, Sequence[RunRecord]], out: Path) -> R
         ]
         for name, per_run in runs.items()
     }
-    write_json(out / "proposals.json", data)
+    reach, reference = proposal_reach_table(groups, runs, reference)
+    write_json(
+        out / "proposals.json",
+        {
+            "runs": data,
+            "reach": {
+                label: {name: st.to_json() for name, st in row.items()} for label, row in reach.items()
+            },
+            "reference": reference,
+        },
+    )
     text = proposals_markdown(runs) + (
         "\nConfigurations the partner proposed (frontier and beyond goals, each counted once, at its first "
         "proposal; `proposals.csv`), by class; reached: the agent ended an episode that started coplanar "
@@ -152,7 +207,23 @@ def proposals_section(groups: Mapping[str, Sequence[RunRecord]], out: Path) -> R
         "a goal it had not found alone by then. Env steps are the run's, all worlds counted. One row per "
         "run and configuration in `proposals.json`.\n"
     )
+    if reach:
+        text += (
+            "\nEnv steps until each run first reached each configuration any partner proposed (code and "
+            "class), from a coplanar start; `> B`: not by the end of the run (B env steps); the individual "
+            "agent's runs are timed on the same configurations. Compared as the time to first discovery "
+            "is (seed by seed, Gehan's test); configurations no run reached are left out:\n\n"
+            + seed_steps_markdown(reach, reference, row_name="configuration")
+        )
     return ReportSection(title, text)
 
 
-__all__ = ["ProposedConfiguration", "proposals_markdown", "proposals_section", "proposed_configurations"]
+__all__ = [
+    "ProposedConfiguration",
+    "configuration_label",
+    "first_coplanar_reaches",
+    "proposal_reach_table",
+    "proposals_markdown",
+    "proposals_section",
+    "proposed_configurations",
+]

@@ -290,10 +290,12 @@ def class_step_table(
     groups: Mapping[str, Sequence[RunRecord]],
     reference: str | None,
     steps_of_run: Callable[[RunRecord], StepsOfRun | None],
+    labels: Sequence[str] | None = None,
 ) -> tuple[dict[str, dict[str, ClassStepStats]], str | None, list[str]]:
     """``({class: {preset: ClassStepStats}}, reference, runs that do not record the event)`` from
     ``steps_of_run`` of every run (None: the run does not record it); presets with at least one run that
-    records it; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``."""
+    records it; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``. The rows are the
+    classes of the runs and of the events found, or ``labels`` (e.g. single configurations)."""
     steps: dict[str, list[tuple[int, int, StepsOfRun]]] = {}
     missing: list[str] = []
     for name, records in groups.items():
@@ -306,7 +308,7 @@ def class_step_table(
     reference = event_reference(groups, reference, list(steps))
     found = [label for runs in steps.values() for _, _, first in runs for label in first]
     table: dict[str, dict[str, ClassStepStats]] = {}
-    for label in discovery_classes(groups, found):
+    for label in discovery_classes(groups, found) if labels is None else labels:
         row = {}
         for name, runs in steps.items():
             hits = [(seed, first[label]) for seed, _, first in runs if label in first]
@@ -391,13 +393,15 @@ def class_steps_markdown(
     return "\n".join(lines) + "\n"
 
 
-def seed_steps_markdown(table: Mapping[str, Mapping[str, ClassStepStats]], reference: str | None) -> str:
+def seed_steps_markdown(
+    table: Mapping[str, Mapping[str, ClassStepStats]], reference: str | None, row_name: str = "class"
+) -> str:
     """One row per class and preset, one column per seed: the env steps, ``> budget`` where the run never
     got there; against the reference, how many seeds got there sooner than its seed of the same number and
     Gehan's rank test (:mod:`hme.experiments.censored`). Classes that no run got to are left out."""
     rows = {label: row for label, row in table.items() if any(len(s.values) for s in row.values())}
     seeds = sorted({seed for row in rows.values() for stats in row.values() for seed in stats.event_times()})
-    header = ["class", "preset", *[f"seed {seed}" for seed in seeds]]
+    header = [row_name, "preset", *[f"seed {seed}" for seed in seeds]]
     if reference is not None:
         header.append(f"against `{reference}`")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -724,7 +728,7 @@ def fetch_sections(context: ReportContext) -> list[ReportSection]:
         _discoveries_section(groups, x, out, colors),
         discovery_section(groups, reference, out, colors),
         competence_section(groups, reference, out, colors),
-        proposals_section(groups, out),
+        proposals_section(groups, out, reference),
         _figure4_section(groups, x, out),
     ]
 
