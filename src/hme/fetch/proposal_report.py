@@ -19,8 +19,7 @@ from typing import Any
 import numpy as np
 
 from hme.experiments.report import ReportSection, RunRecord
-from hme.fetch.discoveries import DISCOVERY_START
-from hme.fetch.report import ClassStepStats, class_step_table, seed_steps_markdown
+from hme.fetch.report import ClassStepStats, class_step_table, first_coplanar_steps, seed_steps_markdown
 from hme.goals.evaluation import CLASS_NAMES
 from hme.partners.simulated import OTHER_CLASS
 from hme.train.run_dir import RunPaths, write_json
@@ -47,16 +46,7 @@ class ProposedConfiguration:
 def first_coplanar_reaches(record: RunRecord) -> dict[int, int] | None:
     """The env step of the run's first stable reach of each configuration from a coplanar start, or None
     when it has no ``discoveries.csv``."""
-    from hme.fetch.discoveries import read_discoveries
-
-    path = RunPaths(record.path).discoveries
-    if not path.is_file():
-        return None
-    reached: dict[int, int] = {}
-    for row in read_discoveries(path):
-        if row.start == DISCOVERY_START:
-            reached[row.configuration] = min(reached.get(row.configuration, row.env_step), row.env_step)
-    return reached
+    return first_coplanar_steps(record, lambda row: row.configuration)
 
 
 def configuration_label(code: int, label: str) -> str:

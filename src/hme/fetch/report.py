@@ -224,19 +224,26 @@ StepsOfRun = Mapping[str, int]
 """``{class: env step}`` of one run (classes where the event never happened are absent)."""
 
 
-def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
-    """The env step of the run's first discovery of each class by an episode that started coplanar
-    (:data:`hme.fetch.discoveries.DISCOVERY_START`), or None when it has no ``discoveries.csv``."""
+def first_coplanar_steps(record: RunRecord, key: Callable[[Any], Any]) -> dict[Any, int] | None:
+    """The env step of the run's first stable reach of each ``key(discovery)`` (its class, its
+    configuration) by an episode that started coplanar (:data:`hme.fetch.discoveries.DISCOVERY_START`),
+    or None when the run has no ``discoveries.csv``."""
     from hme.fetch.discoveries import DISCOVERY_START, read_discoveries
 
     path = RunPaths(record.path).discoveries
     if not path.is_file():
         return None
-    first: dict[str, int] = {}
+    first: dict[Any, int] = {}
     for row in read_discoveries(path):
         if row.start == DISCOVERY_START:
-            first[row.label] = min(first.get(row.label, row.env_step), row.env_step)
+            first[key(row)] = min(first.get(key(row), row.env_step), row.env_step)
     return first
+
+
+def first_discovery_steps(record: RunRecord) -> dict[str, int] | None:
+    """The env step of the run's first discovery of each class from a coplanar start, or None when it has
+    no ``discoveries.csv``."""
+    return first_coplanar_steps(record, lambda row: row.label)
 
 
 def run_budget(record: RunRecord) -> int:
