@@ -25,7 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.ticker import FuncFormatter
 
-from hme.fetch.report import REACH_WINDOW, first_reach
+from hme.fetch.event_times import REACH_WINDOW, first_reach
 
 DEFAULT_COLUMNS = ("sr_nontrivial/C1", "sr_nontrivial/S2", "global_sr")
 THRESHOLDS = (0.5, 0.8)

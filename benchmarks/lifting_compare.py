@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hme.fetch.report import REACH_WINDOW, first_reach
+from hme.fetch.event_times import REACH_WINDOW, first_reach
 from learning_curves import read_run
 
 STARTS = ("coplanar", "held", "below", "grasp", "stack")

@@ -21,7 +21,7 @@ from hme.agent.goal_memory import GoalMemory
 from hme.config.presets import resolve
 from hme.experiments.report import write_report
 from hme.fetch.discoveries import DISCOVERY_COLUMNS, SOURCES, read_discoveries
-from hme.fetch.report import first_reach
+from hme.fetch.event_times import first_reach
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.train.run_dir import MetricsFile, RunPaths, load_checkpoint, read_metrics, write_json

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from hme.experiments.report import ReportSection, RunRecord
-from hme.fetch.report import ClassStepStats, class_step_table, first_coplanar_steps, seed_steps_markdown
+from hme.fetch.event_times import ClassStepStats, class_step_table, first_coplanar_steps, seed_steps_markdown
 from hme.goals.evaluation import CLASS_NAMES
 from hme.partners.simulated import OTHER_CLASS
 from hme.train.run_dir import RunPaths, write_json

@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hme.fetch.discoveries import EpochLog, class_labels, logged_configuration, read_log_rows
+from hme.fetch.configuration_log import EpochLog, class_labels, logged_configuration, read_log_rows
 from hme.train.run_dir import RunPaths
 
 PROPOSAL_COLUMNS: tuple[str, ...] = ("epoch", "episode", "env_step", "configuration", "class", "kind")
