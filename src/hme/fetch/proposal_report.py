@@ -54,10 +54,15 @@ def configuration_label(code: int, label: str) -> str:
     return f"{code} ({label})"
 
 
+ReachesOfRuns = Mapping[Path, Mapping[int, int] | None]
+"""Each run's :func:`first_coplanar_reaches`, by run directory (read once per report)."""
+
+
 def proposal_reach_table(
     groups: Mapping[str, Sequence[RunRecord]],
     runs: Mapping[str, Sequence[RunProposals]],
     reference: str | None,
+    reaches: ReachesOfRuns,
 ) -> tuple[dict[str, dict[str, ClassStepStats]], str | None]:
     """Env steps until every run of every preset (the individual agent's included) first reached each
     configuration any partner proposed, from a coplanar start (censored at its budget when never), and
@@ -72,7 +77,7 @@ def proposal_reach_table(
     names = {configuration_label(code, proposed[code]): code for code in codes}
 
     def steps_of_run(record: RunRecord) -> dict[str, int] | None:
-        reached = first_coplanar_reaches(record)
+        reached = reaches[record.path]
         if reached is None:
             return None
         return {name: reached[code] for name, code in names.items() if code in reached}
@@ -81,15 +86,17 @@ def proposal_reach_table(
     return table, reference
 
 
-def proposed_configurations(record: RunRecord) -> list[ProposedConfiguration] | None:
-    """The run's proposed configurations with their first coplanar-start reach, or None when it has no
-    ``proposals.csv``."""
+def proposed_configurations(
+    record: RunRecord, reached: Mapping[int, int] | None
+) -> list[ProposedConfiguration] | None:
+    """The run's proposed configurations with their first coplanar-start reach (``reached``, its
+    :func:`first_coplanar_reaches`), or None when it has no ``proposals.csv``."""
     from hme.fetch.proposals import read_proposals
 
     paths = RunPaths(record.path)
     if not paths.proposals.is_file():
         return None
-    reached = first_coplanar_reaches(record) or {}
+    reached = reached or {}
     return [
         ProposedConfiguration(
             row.configuration, row.label, row.kind, row.env_step, reached.get(row.configuration)
@@ -149,10 +156,13 @@ def proposals_section(
     groups: Mapping[str, Sequence[RunRecord]], out: Path, reference: str | None = None
 ) -> ReportSection:
     """The tables and ``proposals.json`` of the runs that log proposals (none: a one-line note)."""
+    reaches = {
+        record.path: first_coplanar_reaches(record) for records in groups.values() for record in records
+    }
     runs: dict[str, list[RunProposals]] = {}
     for name, records in groups.items():
         for record in records:
-            items = proposed_configurations(record)
+            items = proposed_configurations(record, reaches[record.path])
             if items is not None:
                 runs.setdefault(name, []).append((record.seed, items))
     title = "Fetch: the partner's proposals"
@@ -179,7 +189,7 @@ def proposals_section(
         ]
         for name, per_run in runs.items()
     }
-    reach, reference = proposal_reach_table(groups, runs, reference)
+    reach, reference = proposal_reach_table(groups, runs, reference, reaches)
     write_json(
         out / "proposals.json",
         {
