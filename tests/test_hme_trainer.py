@@ -325,6 +325,20 @@ def test_observe_mode_measures_progress_without_asking_and_chooses_beta(tmp_path
     chosen = json.loads(result.output)
     assert [e["lp_mean_abs"] for e in chosen["estimates"]] == progress
     assert expected_share(np.array(progress), chosen["beta"]) == pytest.approx(0.2, abs=1e-6)
+    # several runs pool their estimates; --up-to-epoch keeps the estimates of the first epochs only
+    first = next(row["epoch"] for row in rows if row["lp/estimates"] >= 1)
+    early = sorted(
+        {(r["lp/estimates"], r["lp/mean_abs"]) for r in rows[1:] if r["lp/estimates"] and r["epoch"] <= first}
+    )
+    root = str(observed.paths.root)
+    pooled = CliRunner().invoke(
+        app, ["choose-beta", root, root, "--share", "0.2", "--up-to-epoch", str(int(first)), "--json"]
+    )
+    assert pooled.exit_code == 0, pooled.output
+    pooled_estimates = [e["lp_mean_abs"] for e in json.loads(pooled.output)["estimates"]]
+    assert pooled_estimates == [value for _, value in early] * 2 and len(early) < len(progress)
+    refused = CliRunner().invoke(app, ["choose-beta", root, "--up-to-epoch", "-1"])
+    assert refused.exit_code == 2 and "--up-to-epoch must be >= 0, got -1" in refused.output
     # the agent that observes is the individual agent: the same rows but for the LP columns
     plain = run(_config("individual", 3), tmp_path / "plain", progress=False)
     for mine, theirs in zip(_comparable(rows), _comparable(read_metrics(plain.paths.metrics)), strict=True):
