@@ -319,6 +319,37 @@ def test_only_coplanar_starts_discover(tmp_path: Path) -> None:
     assert rows["S2"]["individual"]["values"] == [60000]
 
 
+def test_times_count_from_the_start_of_a_run_initialised_from_another(tmp_path: Path) -> None:
+    """A run started ``--init-from`` a source counts the source's env steps in its rows; its times to an
+    event and its budget count from its own start (the epoch-0 row), so seeds with sources of other lengths
+    compare. Without an epoch-0 row nothing is subtracted."""
+    starts = {0: 500_000, 1: 700_000}
+    for seed, start in starts.items():
+        paths = RunPaths(tmp_path / "individual" / f"seed{seed}")
+        paths.root.mkdir(parents=True)
+        config = {"preset": "individual", "kind": "fetch", "seed": seed, "init_from": f"/src/seed{seed}"}
+        write_json(paths.config, config | {"trainer": {"n_blocks": 3}})
+        metrics = MetricsFile(paths.metrics)
+        for epoch in range(3):
+            metrics.append({"epoch": epoch, "episodes": 100 * epoch, "env_steps": start + 50000 * epoch})
+        lines = [",".join(DISCOVERY_COLUMNS), f"1,30,{start + 2400 * (seed + 1)},19,C1,individual,coplanar"]
+        paths.discoveries.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    rows = json.loads((write_report(tmp_path).parent / "time_to_discovery.json").read_text())["rows"]
+    assert rows["C1"]["individual"]["values"] == [2400, 4800]
+    assert rows["S2"]["individual"]["censored"] == [
+        {"seed": 0, "budget": 100000},
+        {"seed": 1, "budget": 100000},
+    ]
+    # the same run without its epoch-0 row (eval_at_start off): its steps are left as logged
+    paths = RunPaths(tmp_path / "individual" / "seed1")
+    kept = [row for row in read_metrics(paths.metrics) if row["epoch"] > 0]
+    paths.metrics.unlink()
+    for row in kept:
+        MetricsFile(paths.metrics).append({key: int(value) for key, value in row.items()})
+    rows = json.loads((write_report(tmp_path).parent / "time_to_discovery.json").read_text())["rows"]
+    assert rows["C1"]["individual"]["values"] == [2400, 704800]
+
+
 # ------------------------------------------------------------------------------- time to competence
 def test_first_reach_uses_the_trailing_mean_of_three_finite_rows() -> None:
     steps = np.arange(1, 8) * 1000

@@ -128,6 +128,18 @@ def run_budget(record: RunRecord) -> int:
     return int(steps[-1]) if len(steps) else 0
 
 
+def run_start(record: RunRecord) -> int:
+    """The env steps a run started from: for a run started ``--init-from`` another run, the source's (they
+    count in its ``env_steps``; read from its epoch-0 row), else 0. Event times and budgets are counted from
+    here, so that seeds whose sources trained for different lengths compare. A run with a source but no
+    epoch-0 row (``eval_at_start`` off) keeps the source's steps in its times: 0."""
+    if not record.config.get("init_from") or "epoch" not in record.columns:
+        return 0
+    steps = record.column("env_steps")[record.column("epoch") == 0]
+    steps = steps[np.isfinite(steps)]
+    return int(steps[0]) if len(steps) else 0
+
+
 def first_reach(
     steps: np.ndarray, values: np.ndarray, threshold: float, window: int = REACH_WINDOW
 ) -> int | None:
@@ -174,7 +186,8 @@ def class_step_table(
     labels: Sequence[str] | None = None,
 ) -> tuple[dict[str, dict[str, ClassStepStats]], str | None, list[str]]:
     """``({class: {preset: ClassStepStats}}, reference, runs that do not record the event)`` from
-    ``steps_of_run`` of every run (None: the run does not record it); presets with at least one run that
+    ``steps_of_run`` of every run (None: the run does not record it), counted from the run's start
+    (:func:`run_start`); presets with at least one run that
     records it; Welch tests against :data:`DISCOVERY_REFERENCE`, else ``reference``. The rows are the
     classes of the runs and of the events found, or ``labels`` (e.g. single configurations)."""
     steps: dict[str, list[tuple[int, int, StepsOfRun]]] = {}
@@ -185,7 +198,9 @@ def class_step_table(
             if first is None:
                 missing.append(f"{name} seed {record.seed}")
             else:
-                steps.setdefault(name, []).append((record.seed, run_budget(record), first))
+                start = run_start(record)
+                since_start = {label: step - start for label, step in first.items()}
+                steps.setdefault(name, []).append((record.seed, run_budget(record) - start, since_start))
     reference = event_reference(groups, reference, list(steps))
     found = [label for runs in steps.values() for _, _, first in runs for label in first]
     table: dict[str, dict[str, ClassStepStats]] = {}
@@ -330,5 +345,6 @@ __all__ = [
     "first_discovery_steps",
     "first_reach",
     "run_budget",
+    "run_start",
     "seed_steps_markdown",
 ]

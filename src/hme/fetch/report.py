@@ -286,7 +286,9 @@ def class_step_section(
         },
     )
     text = class_steps_markdown(table, reference, spec.never) + (
-        f"\nEnv steps (all worlds) {spec.event}: mean ± std (sample std) over the seeds that got there, "
+        f"\nEnv steps (all worlds) {spec.event}, counted from the run's start (a run started with "
+        "`--init-from` another run from the source's last step, so that sources of other lengths compare): "
+        "mean ± std (sample std) over the seeds that got there, "
         f"(k/n): k of the n seeds that record it got there (the others did not, within their budget)"
     )
     if reference is not None:
