@@ -32,7 +32,7 @@ from hme.fetch.diagnostics import (
     tilted,
 )
 from hme.fetch.discoveries import read_discoveries
-from hme.fetch.starts import BELOW, COPLANAR, GRASP, HELD, STACK, StartSampler, StartsConfig
+from hme.fetch.starts import BELOW, COPLANAR, GRASP, HELD, STACK, STACK_HELD, StartSampler, StartsConfig
 from hme.goals.evaluation import evaluation_classes
 from hme.semantics.layout import layout
 from hme.train.run_dir import read_metrics
@@ -102,6 +102,43 @@ def test_stack_starts_stand_and_follow_the_height_shares(n_blocks: int) -> None:
     for _ in range(10):
         obs, *_ = env.step(still)
     assert (obs["achieved_goal"] == first).all()  # every stack still stands
+
+
+@pytest.mark.parametrize("n_blocks", [3, 5])
+def test_stack_held_starts_hold_a_block_over_a_standing_stack(n_blocks: int) -> None:
+    env, draw, obs, sampler = _arranged(n_blocks, 32, StartsConfig(stack_held=1.0, stack_of_two=0.5), seed=2)
+    with_held = draw.kinds == STACK_HELD
+    assert with_held.sum() + sampler.metrics()["starts/crowded"] == 32 and with_held.sum() >= 24
+    assert (draw.kinds[~with_held] == HELD).all()
+    rows = np.flatnonzero(with_held)
+    orders, held = draw.orders[rows], draw.held_blocks[rows]
+    heights = (orders >= 0).sum(axis=1)
+    assert heights.min() >= 2 and heights.max() <= n_blocks - 1  # a block is left to hold
+    assert not (orders == held[:, None]).any()
+    if n_blocks == 5:
+        assert (heights == 2).any() and (heights > 2).any()
+    assert _deepest_penetration(env) > -1e-3
+    lay = env.layout
+    closed = np.zeros((env.num_envs, 4))
+    closed[:, 3] = -1.0
+    for _ in range(10):
+        obs, *_ = env.step(closed)
+        grip = obs["observation"][rows, :3]
+        block = obs["observation"][rows[:, None], 10 + 15 * held[:, None] + np.arange(3)]
+        assert np.linalg.norm(block - grip, axis=1).max() < 0.01
+    achieved = obs["achieved_goal"][rows]
+    for k, (row, height) in enumerate(zip(orders, heights, strict=True)):
+        for lower, upper in itertools.pairwise(row[:height]):
+            assert achieved[k, lay.above_index(int(upper), int(lower))] == 1  # the stack still stands
+    assert held_blocks(obs["observation"], n_blocks)[rows, held].all()
+    assert _deepest_penetration(env) > -1e-3
+
+
+def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
+    sampler = StartSampler(StartsConfig(stack_held=1.0), 3, np.random.default_rng(0))
+    draw = sampler.draw(np.zeros((20, 3), dtype=bool))
+    assert (draw.kinds == HELD).all() and (draw.orders == -1).all() and (draw.held_blocks >= 0).all()
+    assert sampler.metrics()["starts/crowded"] == 20 and sampler.metrics()["starts/stack_held"] == 0
 
 
 def _centred_start(n_blocks: int, kind: int, config: StartsConfig, least: int):
@@ -245,11 +282,11 @@ def test_a_grasp_start_moves_the_block_already_between_the_fingers_and_skips_cro
 
 
 def test_the_start_types_follow_their_probabilities_and_draw_a_fixed_amount() -> None:
-    config = StartsConfig(held=0.3, stack=0.2, below=0.1, grasp=0.15)
+    config = StartsConfig(held=0.3, stack=0.2, below=0.1, grasp=0.15, stack_held=0.1)
     sampler = StartSampler(config, 3, np.random.default_rng(5))
     kinds = sampler.draw(np.ones((4000, 3), dtype=bool)).kinds
-    shares = np.bincount(kinds, minlength=5) / kinds.size
-    assert np.allclose(shares, [0.25, 0.3, 0.2, 0.1, 0.15], atol=0.03)  # +-4 sd of 4000 draws
+    shares = np.bincount(kinds, minlength=6) / kinds.size
+    assert np.allclose(shares, [0.15, 0.3, 0.2, 0.1, 0.15, 0.1], atol=0.03)  # +-4 sd of 4000 draws
     one = StartSampler(config, 3, np.random.default_rng(5))
     other = StartSampler(StartsConfig(held=0.9, stack=0.1), 3, np.random.default_rng(5))
     one.draw(np.ones((7, 3), dtype=bool))
@@ -268,21 +305,23 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
     [
         (
             ["trainer.starts.held=0.7", "trainer.starts.stack=0.5"],
-            r"0\.7 \+ 0\.5 \+ 0\.0 \+ 0\.0 = 1\.2 exceeds",
+            r"0\.7 \+ 0\.5 \+ 0\.0 \+ 0\.0 \+ 0\.0 = 1\.2 exceeds",
         ),
         (
             ["trainer.starts.held=0.5", "trainer.starts.below=0.6"],
-            r"0\.5 \+ 0\.0 \+ 0\.6 \+ 0\.0 = 1\.1 exceeds",
+            r"0\.5 \+ 0\.0 \+ 0\.6 \+ 0\.0 \+ 0\.0 = 1\.1 exceeds",
         ),
         (
             ["trainer.starts.below=0.5", "trainer.starts.grasp=0.6"],
-            r"starts\.grasp = 0\.0 \+ 0\.0 \+ 0\.5 \+ 0\.6",
+            r"starts\.stack_held = 0\.0 \+ 0\.0 \+ 0\.5 \+ 0\.6 \+ 0\.0",
         ),
         (["trainer.starts.grasp=1.5"], r"grasp"),
         (["trainer.starts.below=2"], r"below"),
         (["trainer.starts.held=-0.1"], r"held"),
         (["trainer.starts.stack=1.5"], r"stack"),
         (["trainer.starts.max_height=3"], r"max_height=3 exceeds n_blocks=2"),
+        (["trainer.starts.stack_held=0.2"], r"stack_held=0\.2 needs n_blocks >= 3 .*got n_blocks=2"),
+        (["trainer.starts.stack_held=1.2"], r"stack_held"),
         (["trainer.starts.goals_from=held"], r"goals_from"),
         (["trainer.starts.grasp_heights=[0.0,0.12]"], r"grasp height 0\.12 m is outside \[0, 0\.1\]"),
         (["trainer.starts.grasp_heights=[-0.01]"], r"grasp height -0\.01 m is outside"),
@@ -441,6 +480,18 @@ def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) 
     assert starts <= {"coplanar", "held", "stack", "below", "grasp"} and starts - {"coplanar"}
 
 
+def test_a_3_block_run_with_stack_held_starts_counts_and_reports_them(tmp_path: Path) -> None:
+    options = [*SMALL_FETCH, "trainer.n_blocks=3", "trainer.starts.stack_held=0.6", "trainer.starts.held=0.2"]
+    result = run(resolve("individual", "tiny", options, seed=1, epochs=1), tmp_path / "run", progress=False)
+    last = read_metrics(result.paths.metrics)[-1]
+    assert last["starts/stack_held"] > 0 and last["starts/held"] > 0 and "starts/crowded" in last
+    starts = ("coplanar", "held", "stack_held")
+    assert sum(last[f"ended/{start}/other"] for start in starts) == last["ended/other"]
+    for column in ("lift_rate/stack_held", "tilt_rate/stack_held", "train_rollouts/stack_held/S3"):
+        assert column in last
+    assert not any(name.startswith(("ended/stack/", "ended/below/", "lift_rate/grasp")) for name in last)
+
+
 def test_evaluation_starts_coplanar_whatever_the_training_starts(tmp_path: Path) -> None:
     """Epoch 0 (evaluation before training) is the same with and without non-coplanar training starts."""
     plain = run(resolve("individual", "tiny", SMALL_FETCH, seed=2, epochs=0), tmp_path / "a", progress=False)
@@ -481,7 +532,7 @@ def test_a_start_state_saved_before_below_starts_existed_still_loads() -> None:
     sampler = StartSampler(StartsConfig(held=0.5), 2, np.random.default_rng(0))
     old = {"rng": np.random.default_rng(3).bit_generator.state, "counts": np.array([4, 5, 0]), "lowered": 0}
     sampler.load_state_dict(old)
-    assert sampler.counts.tolist() == [4, 5, 0, 0, 0] and sampler.crowded == 0
+    assert sampler.counts.tolist() == [4, 5, 0, 0, 0, 0] and sampler.crowded == 0
     assert sampler.metrics() == {
         "starts/coplanar": 4,
         "starts/held": 5,

@@ -1,5 +1,5 @@
 """The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked, below,
-grasp.
+grasp, stacked with a block held.
 
 The paper starts every episode with the blocks resting apart on the table (*coplanar*). A stack is then
 reachable only by grasping and lifting a block first, which a 2-core budget almost never finds by chance
@@ -23,9 +23,15 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   coplanar (``starts/crowded``). With ``grasp_heights`` the grip site starts at one of several heights
   above the block's centre (uniform), the fingers open over it: a descent, then a closing, away from a
   grasp (a reverse curriculum over the descent);
-* coplanar otherwise (``1 - held - stack - below - grasp``).
+* ``stack_held``: probability that it starts on a pre-built stack of ``2..min(max_height, N - 1)`` blocks
+  (heights drawn as for ``stack``) with one more block (uniform among the rest) held in the closed
+  gripper, so that putting it on top is a carry and a release (DECSTR draws its held block and its stack
+  independently, so a quarter of its stacks come with a block held). Needs three blocks or more; the base
+  is drawn among the blocks far enough from the gripper for the held block to clear the stack — if none
+  is, the world starts as a held one and is counted in ``starts/crowded``;
+* coplanar otherwise (``1 - held - stack - below - grasp - stack_held``).
 
-Evaluation always starts coplanar. With ``held = stack = below = grasp = 0`` (the default) nothing is
+Evaluation always starts coplanar. With every probability 0 (the default) nothing is
 drawn, so every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a
 non-coplanar start become known goals (and stepping stones the partner sees) or only those of coplanar
 starts.
@@ -46,13 +52,14 @@ if TYPE_CHECKING:
     from hme.envs.fetch_manipulate import ObsDict
     from hme.envs.vector import FetchManipulateVectorEnv
 
-COPLANAR, HELD, STACK, BELOW, GRASP = 0, 1, 2, 3, 4
+COPLANAR, HELD, STACK, BELOW, GRASP, STACK_HELD = 0, 1, 2, 3, 4, 5
 START_NAMES: dict[int, str] = {
     COPLANAR: "coplanar",
     HELD: "held",
     STACK: "stack",
     BELOW: "below",
     GRASP: "grasp",
+    STACK_HELD: "stack_held",
 }
 """Start type ids (int8 in the runner and the rollout batches) and their names in metrics and files."""
 
@@ -74,6 +81,13 @@ class StartsConfig(BaseModel):
         ge=0.0,
         le=1.0,
         description="Probability of a start with the gripper lowered, fingers open, around one block.",
+    )
+    stack_held: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Probability of a start on a pre-built stack with one more block in the closed gripper "
+        "(three blocks or more).",
     )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
@@ -118,7 +132,13 @@ class StartsConfig(BaseModel):
 
     def drawn_shares(self) -> dict[int, float]:
         """The probability of each start type but coplanar, in the order of their ids."""
-        return {HELD: self.held, STACK: self.stack, BELOW: self.below, GRASP: self.grasp}
+        return {
+            HELD: self.held,
+            STACK: self.stack,
+            BELOW: self.below,
+            GRASP: self.grasp,
+            STACK_HELD: self.stack_held,
+        }
 
     def shares(self) -> dict[int, float]:
         """The probability of each start type (coplanar takes the rest)."""
@@ -133,11 +153,16 @@ class StartsConfig(BaseModel):
         return n_blocks if self.max_height is None else self.max_height
 
     def check_blocks(self, n_blocks: int) -> None:
-        """Refuse a ``max_height`` above the number of blocks."""
+        """Refuse a ``max_height`` above the number of blocks, and stacks with a held block at two."""
         if self.max_height is not None and self.max_height > n_blocks:
             raise ValueError(
                 f"starts.max_height={self.max_height} exceeds n_blocks={n_blocks}: a stack holds at most "
                 "every block"
+            )
+        if self.stack_held > 0.0 and n_blocks < 3:
+            raise ValueError(
+                f"starts.stack_held={self.stack_held} needs n_blocks >= 3 (a stack of two and a held block), "
+                f"got n_blocks={n_blocks}"
             )
 
 
@@ -158,12 +183,12 @@ class StartDraw:
     kinds: np.ndarray
     """(n,) int8 start type of each world."""
     held_blocks: np.ndarray
-    """(n,) the block each held start holds (-1 elsewhere)."""
+    """(n,) the block each held or stack_held start holds (-1 elsewhere)."""
     grip_blocks: np.ndarray
     """(n,) the block each below start puts under the gripper, or each grasp start between the fingers (-1
     elsewhere)."""
     orders: np.ndarray
-    """(n, N) the blocks of each stack start, base first, -1 padded (all -1 elsewhere)."""
+    """(n, N) the blocks of each stack or stack_held start, base first, -1 padded (all -1 elsewhere)."""
     grip_heights: np.ndarray
     """(n,) the grip site's height above the block's centre at each grasp start (0 elsewhere)."""
 
@@ -185,7 +210,8 @@ class StartSampler:
         self.lowered = 0
         """Taller stacks built two high because no block was clear of the gripper."""
         self.crowded = 0
-        """Below and grasp starts made coplanar because two blocks lay where the moved one would go."""
+        """Below and grasp starts made coplanar because two blocks lay where the moved one would go, and
+        stack_held starts made held ones because no block was clear of the gripper."""
 
     def draw(
         self, clear: np.ndarray, under: np.ndarray | None = None, in_fingers: np.ndarray | None = None
@@ -208,7 +234,7 @@ class StartSampler:
         drawn = c.drawn_shares()
         ids = np.array([*drawn, COPLANAR], dtype=np.int8)
         kinds = ids[np.searchsorted(np.cumsum(list(drawn.values())), u, side="right")]
-        held_blocks = np.where(kinds == HELD, held_keys.argmax(axis=1), -1)
+        held_blocks = np.where((kinds == HELD) | (kinds == STACK_HELD), held_keys.argmax(axis=1), -1)
         # a below (grasp) start moves the block already under the gripper (between the fingers) if there
         # is one, else a random one (the same keys); two there: coplanar
         occupied = np.where((kinds == GRASP)[:, None], in_fingers, under)
@@ -216,30 +242,42 @@ class StartSampler:
         kinds[crowded] = COPLANAR
         grip_keys = np.where(occupied, 1.0 + held_keys, held_keys)
         grip_blocks = np.where((kinds == BELOW) | (kinds == GRASP), grip_keys.argmax(axis=1), -1)
-        limit = c.height_limit(blocks)
+        # a stack under a held block leaves that block out and needs its base clear of the gripper (a held
+        # block hangs to the height of a stack of two); none clear: a held start
+        any_clear = clear.any(axis=1)
+        unstacked = (kinds == STACK_HELD) & ~any_clear
+        kinds[unstacked] = HELD
+        with_held = kinds == STACK_HELD
+        limit = np.where(with_held, min(c.height_limit(blocks), blocks - 1), c.height_limit(blocks))
         # two high with probability stack_of_two, else uniform over 3..limit (the rest of the same uniform)
         rescaled = (height_u - c.stack_of_two) / max(1.0 - c.stack_of_two, 1e-12)
-        taller = np.minimum(3 + (rescaled * max(limit - 2, 0)).astype(np.int64), limit)
+        taller = np.minimum(3 + (rescaled * np.maximum(limit - 2, 0)).astype(np.int64), limit)
         height = np.where((height_u < c.stack_of_two) | (limit == 2), 2, taller)
         # a taller stack's base is a random block clear of the gripper; none clear: built two high
-        any_clear = clear.any(axis=1)
         lowered = (kinds == STACK) & (height > 2) & ~any_clear
         height = np.where(lowered, 2, height)
-        base_keys = np.where(clear & (height[:, None] > 2), 1.0 + order_keys, order_keys)
+        base_keys = np.where(
+            clear & ((height[:, None] > 2) | with_held[:, None]), 1.0 + order_keys, order_keys
+        )
         base = base_keys.argmax(axis=1)
         rest_keys = order_keys.copy()
         rest_keys[np.arange(n), base] = -1.0  # the base is not drawn again
         rest = np.argsort(-rest_keys, axis=1, kind="stable")[:, : blocks - 1]
         orders = np.concatenate([base[:, None], rest], axis=1)
         orders = np.where(np.arange(blocks)[None] < height[:, None], orders, -1)
-        orders[kinds != STACK] = -1
+        orders[(kinds != STACK) & ~with_held] = -1
+        # the held block of a stack_held start: the first of the others by the held keys
+        in_stack = np.zeros((n, blocks), dtype=bool)
+        in_stack[np.nonzero(orders >= 0)[0], orders[orders >= 0]] = True
+        free_keys = np.where(in_stack, -1.0, held_keys)
+        held_blocks = np.where(with_held, free_keys.argmax(axis=1), held_blocks)
         # a grasp start's grip height: uniform over the configured ones (the stack height's uniform, unused)
         levels = np.asarray(c.grasp_heights)
         level = np.minimum((height_u * levels.size).astype(np.int64), levels.size - 1)
         grip_heights = np.where(kinds == GRASP, levels[level], 0.0)
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
-        self.crowded += int(crowded.sum())
+        self.crowded += int(crowded.sum()) + int(unstacked.sum())
         return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights)
 
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
@@ -247,7 +285,8 @@ class StartSampler:
         draw and the observation."""
         clear, under = env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows)
         draw = self.draw(clear, under, env.blocks_in_open_fingers(rows))
-        held, stack = draw.kinds == HELD, draw.kinds == STACK
+        with_held = draw.kinds == STACK_HELD
+        held, stack = (draw.kinds == HELD) | with_held, (draw.kinds == STACK) | with_held
         below, grasp = draw.kinds == BELOW, draw.kinds == GRASP
         obs = env.arrange_starts(
             rows[held],
@@ -272,9 +311,14 @@ class StartSampler:
 
     def metrics(self) -> dict[str, float]:
         """``starts/<type>``: training starts of each type so far (``starts/lowered``: taller stacks built
-        two high; ``starts/below``, ``starts/grasp`` and ``starts/crowded``, below or grasp starts made
-        coplanar, only where those starts are drawn)."""
-        drawn = {BELOW: self.config.below > 0.0, GRASP: self.config.grasp > 0.0}
+        two high; ``starts/below``, ``starts/grasp``, ``starts/stack_held`` and ``starts/crowded`` —
+        below or grasp starts made coplanar, stack_held ones made held — only where those starts are
+        drawn)."""
+        drawn = {
+            BELOW: self.config.below > 0.0,
+            GRASP: self.config.grasp > 0.0,
+            STACK_HELD: self.config.stack_held > 0.0,
+        }
         names = {k: v for k, v in START_NAMES.items() if drawn.get(k, True)}
         out: dict[str, float] = {f"starts/{name}": int(self.counts[i]) for i, name in names.items()}
         out["starts/lowered"] = self.lowered
@@ -305,6 +349,7 @@ __all__ = [
     "GRASP",
     "HELD",
     "STACK",
+    "STACK_HELD",
     "START_NAMES",
     "StartDraw",
     "StartSampler",
