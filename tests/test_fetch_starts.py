@@ -19,9 +19,11 @@ import pytest
 from fetch_settings import SMALL_FETCH, comparable_rows, run_whole_and_split
 from hme.config.presets import resolve
 from hme.config.run import ConfigError
+from hme.envs.fetch_core import ACTION_SCALE
 from hme.envs.fetch_manipulate import FetchManipulateEnv
 from hme.envs.fetch_scene import BLOCK_REST_Z
-from hme.envs.scripted import run_scripted_episode, stack_moves
+from hme.envs.fetch_starts import PAIR_SPACING
+from hme.envs.scripted import BESIDE_GAP, run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import (
     block_positions,
@@ -32,8 +34,19 @@ from hme.fetch.diagnostics import (
     tilted,
 )
 from hme.fetch.discoveries import read_discoveries
-from hme.fetch.starts import BELOW, COPLANAR, GRASP, HELD, STACK, STACK_HELD, StartSampler, StartsConfig
-from hme.goals.evaluation import evaluation_classes
+from hme.fetch.starts import (
+    BELOW,
+    COPLANAR,
+    GRASP,
+    HELD,
+    PAIR_HELD,
+    STACK,
+    STACK_HELD,
+    StartSampler,
+    StartsConfig,
+)
+from hme.goals.evaluation import CLASS_NAMES, classify_codes, evaluation_classes
+from hme.semantics.configuration import pack_configurations
 from hme.semantics.layout import layout
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
@@ -132,6 +145,80 @@ def test_stack_held_starts_hold_a_block_over_a_standing_stack(n_blocks: int) -> 
             assert achieved[k, lay.above_index(int(upper), int(lower))] == 1  # the stack still stands
     assert held_blocks(obs["observation"], n_blocks)[rows, held].all()
     assert _deepest_penetration(env) > -1e-3
+
+
+@pytest.mark.parametrize("n_blocks", [3, 5])
+def test_pair_held_starts_hold_a_block_over_a_pyramid_base(n_blocks: int) -> None:
+    env, draw, obs, sampler = _arranged(n_blocks, 32, StartsConfig(pair_held=1.0), seed=3)
+    paired = draw.kinds == PAIR_HELD
+    assert paired.sum() + sampler.metrics()["starts/crowded"] == 32 and paired.sum() >= 24
+    assert (draw.kinds[~paired] == HELD).all() and (draw.pairs[~paired] == -1).all()
+    rows = np.flatnonzero(paired)
+    pairs, held = draw.pairs[rows], draw.held_blocks[rows]
+    assert (pairs[:, 0] != pairs[:, 1]).all() and not (pairs == held[:, None]).any()
+    assert pytest.approx(0.05 + BESIDE_GAP) == PAIR_SPACING  # the scripted expert's pyramid base
+    first = obs["observation"]
+    base = block_positions(first, n_blocks)[rows[:, None], pairs]  # (n, 2, 3)
+    offset = base[:, 1] - base[:, 0]
+    assert np.allclose(np.abs(offset[:, 0]), PAIR_SPACING, atol=1e-6) and np.abs(offset[:, 1:]).max() < 1e-6
+    assert ((base[..., 0] > 1.05 + 0.025) & (base[..., 0] < 1.55 - 0.025)).all()  # wholly on the table
+    assert _deepest_penetration(env) > -1e-3
+    lay = env.layout
+    closed = np.zeros((env.num_envs, 4))
+    closed[:, 3] = -1.0
+    for _ in range(10):
+        obs, *_ = env.step(closed)
+        grip = obs["observation"][rows, :3]
+        block = obs["observation"][rows[:, None], 10 + 15 * held[:, None] + np.arange(3)]
+        assert np.linalg.norm(block - grip, axis=1).max() < 0.01
+    resting = block_positions(obs["observation"], n_blocks)[rows[:, None], pairs]
+    assert np.abs(resting - base).max() < 1e-3  # the pair rests where it was put
+    achieved = obs["achieved_goal"][rows]
+    for k, (a, b) in enumerate(pairs):
+        assert achieved[k, lay.close_index(int(a), int(b))] == 1
+        assert achieved[k, lay.on_table_index(int(a))] == 1 and achieved[k, lay.on_table_index(int(b))] == 1
+    assert held_blocks(obs["observation"], n_blocks)[rows, held].all()
+    assert _deepest_penetration(env) > -1e-3
+
+
+@pytest.mark.parametrize(("config", "built"), [({"pair_held": 1.0}, "P3"), ({"stack_held": 1.0}, "S3")])
+def test_a_carry_and_a_release_from_a_start_with_a_block_held_builds_the_taller_class(
+    config: dict[str, float], built: str
+) -> None:
+    """3 blocks: moving the held block over the pair's middle (the stack's top), lowering it to 4 mm above
+    resting and opening the fingers builds a pyramid (a stack of three) in every world."""
+    worlds = 16
+    env, draw, obs, _ = _arranged(3, worlds, StartsConfig(**config), seed=4)
+    assert (draw.kinds != HELD).all()  # none crowded in these resets
+    rows = np.arange(worlds)
+    positions = block_positions(obs["observation"], 3)
+    if built == "P3":
+        target = positions[rows[:, None], draw.pairs].mean(axis=1)
+    else:
+        target = positions[rows, draw.orders[:, 1]]
+    target[:, 2] += 0.05 + 0.004  # one block above the pair (the stack's top), 4 mm up
+    hover = target + np.array([0.0, 0.0, 0.03])
+    raised = target + np.array([0.0, 0.0, 0.08])
+    for goal, fingers, steps in ((hover, -1.0, 15), (target, -1.0, 10), (target, 1.0, 5), (raised, 1.0, 8)):
+        for _ in range(steps):
+            action = np.zeros((worlds, 4))
+            action[:, :3] = np.clip((goal - obs["observation"][:, :3]) / ACTION_SCALE, -1.0, 1.0)
+            action[:, 3] = fingers
+            obs, *_ = env.step(action)
+    for _ in range(10):
+        obs, *_ = env.step(np.zeros((worlds, 4)))
+    classes = classify_codes(pack_configurations(obs["achieved_goal"], check=False), 3)
+    assert (classes == CLASS_NAMES.index(built)).all()
+
+
+def test_pair_held_starts_take_a_base_with_room_and_start_held_where_none_has() -> None:
+    sampler = StartSampler(StartsConfig(pair_held=1.0), 4, np.random.default_rng(0))
+    sides = np.zeros((40, 4))
+    sides[:20, 2] = -1.0  # only block 2 has room, on its -x side, in the first 20 worlds
+    draw = sampler.draw(np.ones((40, 4), dtype=bool), sides=sides)
+    assert (draw.kinds[:20] == PAIR_HELD).all() and (draw.pairs[:20, 0] == 2).all()
+    assert (draw.pair_sides[:20] == -1.0).all() and (draw.kinds[20:] == HELD).all()
+    assert sampler.metrics()["starts/crowded"] == 20 and sampler.metrics()["starts/pair_held"] == 20
 
 
 def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
@@ -282,11 +369,11 @@ def test_a_grasp_start_moves_the_block_already_between_the_fingers_and_skips_cro
 
 
 def test_the_start_types_follow_their_probabilities_and_draw_a_fixed_amount() -> None:
-    config = StartsConfig(held=0.3, stack=0.2, below=0.1, grasp=0.15, stack_held=0.1)
+    config = StartsConfig(held=0.3, stack=0.2, below=0.1, grasp=0.15, stack_held=0.1, pair_held=0.05)
     sampler = StartSampler(config, 3, np.random.default_rng(5))
-    kinds = sampler.draw(np.ones((4000, 3), dtype=bool)).kinds
-    shares = np.bincount(kinds, minlength=6) / kinds.size
-    assert np.allclose(shares, [0.15, 0.3, 0.2, 0.1, 0.15, 0.1], atol=0.03)  # +-4 sd of 4000 draws
+    kinds = sampler.draw(np.ones((4000, 3), dtype=bool), sides=np.ones((4000, 3))).kinds
+    shares = np.bincount(kinds, minlength=7) / kinds.size
+    assert np.allclose(shares, [0.1, 0.3, 0.2, 0.1, 0.15, 0.1, 0.05], atol=0.03)  # +-4 sd of 4000 draws
     one = StartSampler(config, 3, np.random.default_rng(5))
     other = StartSampler(StartsConfig(held=0.9, stack=0.1), 3, np.random.default_rng(5))
     one.draw(np.ones((7, 3), dtype=bool))
@@ -305,15 +392,15 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
     [
         (
             ["trainer.starts.held=0.7", "trainer.starts.stack=0.5"],
-            r"0\.7 \+ 0\.5 \+ 0\.0 \+ 0\.0 \+ 0\.0 = 1\.2 exceeds",
+            r"0\.7 \+ 0\.5 \+ 0\.0 \+ 0\.0 \+ 0\.0 \+ 0\.0 = 1\.2 exceeds",
         ),
         (
             ["trainer.starts.held=0.5", "trainer.starts.below=0.6"],
-            r"0\.5 \+ 0\.0 \+ 0\.6 \+ 0\.0 \+ 0\.0 = 1\.1 exceeds",
+            r"0\.5 \+ 0\.0 \+ 0\.6 \+ 0\.0 \+ 0\.0 \+ 0\.0 = 1\.1 exceeds",
         ),
         (
             ["trainer.starts.below=0.5", "trainer.starts.grasp=0.6"],
-            r"starts\.stack_held = 0\.0 \+ 0\.0 \+ 0\.5 \+ 0\.6 \+ 0\.0",
+            r"starts\.pair_held = 0\.0 \+ 0\.0 \+ 0\.5 \+ 0\.6 \+ 0\.0 \+ 0\.0",
         ),
         (["trainer.starts.grasp=1.5"], r"grasp"),
         (["trainer.starts.below=2"], r"below"),
@@ -321,6 +408,7 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
         (["trainer.starts.stack=1.5"], r"stack"),
         (["trainer.starts.max_height=3"], r"max_height=3 exceeds n_blocks=2"),
         (["trainer.starts.stack_held=0.2"], r"stack_held=0\.2 needs n_blocks >= 3 .*got n_blocks=2"),
+        (["trainer.starts.pair_held=0.3"], r"pair_held=0\.3 needs n_blocks >= 3 .*got n_blocks=2"),
         (["trainer.starts.stack_held=1.2"], r"stack_held"),
         (["trainer.starts.goals_from=held"], r"goals_from"),
         (["trainer.starts.grasp_heights=[0.0,0.12]"], r"grasp height 0\.12 m is outside \[0, 0\.1\]"),
@@ -480,14 +568,16 @@ def test_a_run_with_starts_resumes_exactly_and_reports_by_start(tmp_path: Path) 
     assert starts <= {"coplanar", "held", "stack", "below", "grasp"} and starts - {"coplanar"}
 
 
-def test_a_3_block_run_with_stack_held_starts_counts_and_reports_them(tmp_path: Path) -> None:
-    options = [*SMALL_FETCH, "trainer.n_blocks=3", "trainer.starts.stack_held=0.6", "trainer.starts.held=0.2"]
+def test_a_3_block_run_with_starts_over_a_stack_or_a_pair_counts_and_reports_them(tmp_path: Path) -> None:
+    options = [*SMALL_FETCH, "trainer.n_blocks=3", "trainer.starts.stack_held=0.4", "trainer.starts.held=0.2"]
+    options.append("trainer.starts.pair_held=0.3")
     result = run(resolve("individual", "tiny", options, seed=1, epochs=1), tmp_path / "run", progress=False)
     last = read_metrics(result.paths.metrics)[-1]
     assert last["starts/stack_held"] > 0 and last["starts/held"] > 0 and "starts/crowded" in last
-    starts = ("coplanar", "held", "stack_held")
+    assert last["starts/pair_held"] > 0
+    starts = ("coplanar", "held", "stack_held", "pair_held")
     assert sum(last[f"ended/{start}/other"] for start in starts) == last["ended/other"]
-    for column in ("lift_rate/stack_held", "tilt_rate/stack_held", "train_rollouts/stack_held/S3"):
+    for column in ("lift_rate/stack_held", "lift_rate/pair_held", "train_rollouts/pair_held/P3"):
         assert column in last
     assert not any(name.startswith(("ended/stack/", "ended/below/", "lift_rate/grasp")) for name in last)
 
@@ -532,7 +622,7 @@ def test_a_start_state_saved_before_below_starts_existed_still_loads() -> None:
     sampler = StartSampler(StartsConfig(held=0.5), 2, np.random.default_rng(0))
     old = {"rng": np.random.default_rng(3).bit_generator.state, "counts": np.array([4, 5, 0]), "lowered": 0}
     sampler.load_state_dict(old)
-    assert sampler.counts.tolist() == [4, 5, 0, 0, 0, 0] and sampler.crowded == 0
+    assert sampler.counts.tolist() == [4, 5, 0, 0, 0, 0, 0] and sampler.crowded == 0
     assert sampler.metrics() == {
         "starts/coplanar": 4,
         "starts/held": 5,

@@ -1,5 +1,5 @@
 """Non-coplanar start states of Fetch Manipulate: a block held in the closed gripper, a pre-built stack, a
-block right below the gripper, a block between the open fingers of the lowered gripper.
+pre-built pair, a block right below the gripper, a block between the open fingers of the lowered gripper.
 
 These arrange worlds that were just reset (blocks resting flat at their sampled positions, the gripper at
 its initial pose) and draw no random numbers: the caller says which block is held and which blocks form a
@@ -11,6 +11,9 @@ keeps them:
   with the fingers kept closed it stays in the grip (docs/gangstr.md, "Training starts");
 * **stack**: the listed blocks are put on top of the first one, flat, centred, each
   :data:`STACK_SPACING` above the one below, at rest (the first keeps its sampled table position);
+* **pair**: the second block is put flat on the table beside the first, :data:`PAIR_SPACING` from it along
+  world x (the side :func:`pair_sides` gives), at rest: close, and a block lowered onto both rests on both
+  (a pyramid's base, as the scripted expert builds it);
 * **below**: the block rests flat on the table with its centre right below the grip site, at rest, the
   fingers as reset (closed: a grasp is then one opening, a descent of about 11 cm and a closing). No other
   block may lie within ``MIN_BLOCK_SPACING`` of that spot (:func:`blocks_under_grip`), which the caller
@@ -34,12 +37,15 @@ from collections.abc import Callable
 import numpy as np
 
 from hme.envs.fetch_core import MIN_BLOCK_SPACING, WorldArrays
-from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z, SceneIds
+from hme.envs.fetch_scene import BLOCK_HALF_SIZE, BLOCK_REST_Z, TABLE_HALF_SIZE, TABLE_POS, SceneIds
 
 HELD_FINGER_QPOS = 0.0244
 """Finger joint position (m) at which each finger touches a 5 cm block centred in the grip."""
 STACK_SPACING = 2.0 * BLOCK_HALF_SIZE
 """Vertical distance between the centres of two stacked blocks (a block's side)."""
+PAIR_SPACING = 2.0 * BLOCK_HALF_SIZE + 0.005
+"""Distance between the centres of a pre-built pair along world x (5.5 cm: close, and 5 mm apart, so that
+the fingers closing along y on a block put on both stay clear of them)."""
 GRIPPER_CLEARANCE_XY = 0.10
 """Horizontal distance from the grip site beyond which a stack of three to five blocks clears the gripper
 (measured: 5.5 cm for three, 9.5 cm for four or five, the worst direction of 16)."""
@@ -92,6 +98,51 @@ def stack_blocks(world: WorldArrays, ids: SceneIds, rows: np.ndarray, order: np.
         world.qpos[r, qpos[:, 2]] = BLOCK_REST_Z + level * STACK_SPACING
         world.qpos[r[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
         world.qvel[r[:, None], ids.block_dof[blocks]] = 0.0
+
+
+def pair_blocks(
+    world: WorldArrays, ids: SceneIds, rows: np.ndarray, pairs: np.ndarray, sides: np.ndarray
+) -> None:
+    """Put block ``pairs[i, 1]`` of world ``rows[i]`` on the table beside block ``pairs[i, 0]``, on the side
+    ``sides[i]`` (+1 or -1 along world x), :data:`PAIR_SPACING` from it, at rest."""
+    rows, pairs = np.asarray(rows, dtype=np.int64), np.asarray(pairs, dtype=np.int64)
+    sides = np.asarray(sides, dtype=np.float64)
+    if pairs.shape != (rows.size, 2) or sides.shape != rows.shape:
+        raise ValueError(
+            f"pairs must have shape ({rows.size}, 2) and sides ({rows.size},), got {pairs.shape} and "
+            f"{sides.shape}"
+        )
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= ids.n_blocks or (pairs[:, 0] == pairs[:, 1]).any()):
+        raise ValueError(f"pairs must be two different blocks in 0..{ids.n_blocks - 1}, got {pairs.tolist()}")
+    if not np.isin(sides, (-1.0, 1.0)).all():
+        raise ValueError(f"sides must be +1 or -1, got {sides.tolist()}")
+    base_xy = world.qpos[rows[:, None], ids.block_qpos[pairs[:, 0]][:, :2]]
+    qpos = ids.block_qpos[pairs[:, 1]]
+    world.qpos[rows[:, None], qpos[:, :2]] = base_xy + np.stack([sides * PAIR_SPACING, 0.0 * sides], axis=1)
+    world.qpos[rows, qpos[:, 2]] = BLOCK_REST_Z
+    world.qpos[rows[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
+    world.qvel[rows[:, None], ids.block_dof[pairs[:, 1]]] = 0.0
+
+
+def pair_sides(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
+    """(n, N) the side (+1 or -1 along world x) where a block put beside each block of worlds ``rows`` would
+    go, 0 where neither side will do. A side will do when the spot lies wholly on the table and no other
+    block's centre is within ``MIN_BLOCK_SPACING`` of it; the side away from the grip site comes first."""
+    rows = np.asarray(rows, dtype=np.int64)
+    xy = world.qpos[rows[:, None, None], ids.block_qpos[None, :, :2]]  # (n, N, 2)
+    grip_x = world.site_xpos[rows, ids.grip_site][:, None, 0]
+    away = np.where(xy[..., 0] >= grip_x, 1.0, -1.0)
+    sides = np.stack([away, -away], axis=-1)  # (n, N, 2): preferred side first
+    spots = np.repeat(xy[:, :, None, :], 2, axis=2)
+    spots[..., 0] += sides * PAIR_SPACING
+    room = np.asarray(TABLE_HALF_SIZE[:2]) - BLOCK_HALF_SIZE
+    on_table = (np.abs(spots - np.asarray(TABLE_POS[:2])) <= room).all(axis=-1)
+    gaps = np.linalg.norm(spots[:, :, :, None, :] - xy[:, None, None, :, :], axis=-1)  # (n, N, 2, N)
+    others = ~np.eye(ids.n_blocks, dtype=bool)[None, :, None, :]
+    free = ~((gaps < MIN_BLOCK_SPACING) & others).any(axis=-1)
+    fits = on_table & free
+    result: np.ndarray = np.where(fits[..., 0], sides[..., 0], np.where(fits[..., 1], sides[..., 1], 0.0))
+    return result
 
 
 def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
@@ -169,10 +220,13 @@ __all__ = [
     "GRIPPER_CLEARANCE_XY",
     "HELD_FINGER_QPOS",
     "OPEN_FINGERS_FOOTPRINT",
+    "PAIR_SPACING",
     "STACK_SPACING",
     "blocks_in_open_fingers",
     "blocks_under_grip",
     "hold_blocks",
+    "pair_blocks",
+    "pair_sides",
     "place_below",
     "place_between_fingers",
     "stack_base_clear",

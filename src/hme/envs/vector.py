@@ -225,13 +225,17 @@ class FetchManipulateVectorEnv(VectorEnv):
         grasp_rows: np.ndarray | None = None,
         grasp_blocks: np.ndarray | None = None,
         grasp_heights: np.ndarray | None = None,
+        pair_rows: np.ndarray | None = None,
+        pairs: np.ndarray | None = None,
+        pair_sides: np.ndarray | None = None,
     ) -> ObsDict:
         """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
         ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
         the blocks of ``stack_orders[i]`` (base first, -1 padding), world ``below_rows[i]`` has block
         ``below_blocks[i]`` right below its gripper, world ``grasp_rows[i]`` has its gripper lowered around
         block ``grasp_blocks[i]`` with the fingers open (or above it, the grip site ``grasp_heights[i]`` m
-        above the block's centre; None: all at 0); returns the observation."""
+        above the block's centre; None: all at 0), world ``pair_rows[i]`` has block ``pairs[i, 1]`` beside
+        block ``pairs[i, 0]`` on the side ``pair_sides[i]`` (:meth:`pair_sides`); returns the observation."""
         held_rows = np.asarray(held_rows, dtype=np.int64)
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
         below_rows, below_blocks = self._rows_with_blocks(below_rows, below_blocks, "below")
@@ -240,6 +244,13 @@ class FetchManipulateVectorEnv(VectorEnv):
             fetch_starts.hold_blocks(self._world, self._ids, held_rows, held_blocks)
         if stack_rows.size:
             fetch_starts.stack_blocks(self._world, self._ids, stack_rows, stack_orders)
+        pair_rows = (
+            np.zeros(0, dtype=np.int64) if pair_rows is None else np.asarray(pair_rows, dtype=np.int64)
+        )
+        if pair_rows.size:
+            if pairs is None or pair_sides is None:
+                raise ValueError(f"pair_rows {pair_rows.tolist()} need pairs and pair_sides (one per world)")
+            fetch_starts.pair_blocks(self._world, self._ids, pair_rows, pairs, pair_sides)
         if below_rows.size:
             fetch_starts.place_below(self._world, self._ids, below_rows, below_blocks)
         if grasp_rows.size:
@@ -252,7 +263,7 @@ class FetchManipulateVectorEnv(VectorEnv):
             self._lower_gripper(grasp_rows, heights)
             fetch_starts.place_between_fingers(self._world, self._ids, grasp_rows, grasp_blocks)
         # sorted, as mujoco.batch wants
-        rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows, grasp_rows]))
+        rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows, grasp_rows, pair_rows]))
         if rows.size:
             self.batch.forward(rows)
         return self._observation()
@@ -260,6 +271,11 @@ class FetchManipulateVectorEnv(VectorEnv):
     def blocks_clear_of_gripper(self, rows: np.ndarray) -> np.ndarray:
         """(n, N) whether each block of worlds ``rows`` may be the base of a stack of three or more."""
         return fetch_starts.stack_base_clear(self._world, self._ids, np.asarray(rows, dtype=np.int64))
+
+    def pair_sides(self, rows: np.ndarray) -> np.ndarray:
+        """(n, N) the side (+1, -1 along x; 0: none) where a block put beside each block of worlds ``rows``
+        would go (:func:`hme.envs.fetch_starts.pair_sides`)."""
+        return fetch_starts.pair_sides(self._world, self._ids, np.asarray(rows, dtype=np.int64))
 
     def blocks_under_gripper(self, rows: np.ndarray) -> np.ndarray:
         """(n, N) whether each block of worlds ``rows`` lies where a block put below the gripper would be."""

@@ -1,5 +1,5 @@
 """The training start distribution of the Fetch trainer (``trainer.starts``): coplanar, held, stacked, below,
-grasp, stacked with a block held.
+grasp, stacked or paired with a block held.
 
 The paper starts every episode with the blocks resting apart on the table (*coplanar*). A stack is then
 reachable only by grasping and lifting a block first, which a 2-core budget almost never finds by chance
@@ -29,7 +29,12 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   independently, so a quarter of its stacks come with a block held). Needs three blocks or more; the base
   is drawn among the blocks far enough from the gripper for the held block to clear the stack — if none
   is, the world starts as a held one and is counted in ``starts/crowded``;
-* coplanar otherwise (``1 - held - stack - below - grasp - stack_held``).
+* ``pair_held``: probability that it starts with two blocks side by side on the table (a pyramid's base:
+  5.5 cm apart along x, close) and one more block (uniform among the rest) held in the closed gripper, so
+  that a pyramid is a carry and a release onto both. Needs three blocks or more; the base is drawn among
+  the blocks with room beside them on the table, the other block of the pair uniform among the rest — if
+  no block has room, the world starts as a held one and is counted in ``starts/crowded``;
+* coplanar otherwise (``1 - held - stack - below - grasp - stack_held - pair_held``).
 
 Evaluation always starts coplanar. With every probability 0 (the default) nothing is
 drawn, so every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a
@@ -52,7 +57,7 @@ if TYPE_CHECKING:
     from hme.envs.fetch_manipulate import ObsDict
     from hme.envs.vector import FetchManipulateVectorEnv
 
-COPLANAR, HELD, STACK, BELOW, GRASP, STACK_HELD = 0, 1, 2, 3, 4, 5
+COPLANAR, HELD, STACK, BELOW, GRASP, STACK_HELD, PAIR_HELD = 0, 1, 2, 3, 4, 5, 6
 START_NAMES: dict[int, str] = {
     COPLANAR: "coplanar",
     HELD: "held",
@@ -60,6 +65,7 @@ START_NAMES: dict[int, str] = {
     BELOW: "below",
     GRASP: "grasp",
     STACK_HELD: "stack_held",
+    PAIR_HELD: "pair_held",
 }
 """Start type ids (int8 in the runner and the rollout batches) and their names in metrics and files."""
 
@@ -88,6 +94,13 @@ class StartsConfig(BaseModel):
         le=1.0,
         description="Probability of a start on a pre-built stack with one more block in the closed gripper "
         "(three blocks or more).",
+    )
+    pair_held: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Probability of a start with two blocks side by side on the table and one more in the "
+        "closed gripper (three blocks or more).",
     )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
@@ -138,6 +151,7 @@ class StartsConfig(BaseModel):
             BELOW: self.below,
             GRASP: self.grasp,
             STACK_HELD: self.stack_held,
+            PAIR_HELD: self.pair_held,
         }
 
     def shares(self) -> dict[int, float]:
@@ -159,11 +173,12 @@ class StartsConfig(BaseModel):
                 f"starts.max_height={self.max_height} exceeds n_blocks={n_blocks}: a stack holds at most "
                 "every block"
             )
-        if self.stack_held > 0.0 and n_blocks < 3:
-            raise ValueError(
-                f"starts.stack_held={self.stack_held} needs n_blocks >= 3 (a stack of two and a held block), "
-                f"got n_blocks={n_blocks}"
-            )
+        for name, share in (("stack_held", self.stack_held), ("pair_held", self.pair_held)):
+            if share > 0.0 and n_blocks < 3:
+                raise ValueError(
+                    f"starts.{name}={share} needs n_blocks >= 3 (two blocks and a held one), got "
+                    f"n_blocks={n_blocks}"
+                )
 
 
 class StartSamplerState(TypedDict, total=False):
@@ -183,7 +198,7 @@ class StartDraw:
     kinds: np.ndarray
     """(n,) int8 start type of each world."""
     held_blocks: np.ndarray
-    """(n,) the block each held or stack_held start holds (-1 elsewhere)."""
+    """(n,) the block each held, stack_held or pair_held start holds (-1 elsewhere)."""
     grip_blocks: np.ndarray
     """(n,) the block each below start puts under the gripper, or each grasp start between the fingers (-1
     elsewhere)."""
@@ -191,6 +206,10 @@ class StartDraw:
     """(n, N) the blocks of each stack or stack_held start, base first, -1 padded (all -1 elsewhere)."""
     grip_heights: np.ndarray
     """(n,) the grip site's height above the block's centre at each grasp start (0 elsewhere)."""
+    pairs: np.ndarray
+    """(n, 2) the blocks of each pair_held start's pair, the one that stays first (-1 elsewhere)."""
+    pair_sides: np.ndarray
+    """(n,) the side (+1 or -1 along x) of the first block where the second goes (0 elsewhere)."""
 
 
 class StartSampler:
@@ -211,20 +230,30 @@ class StartSampler:
         """Taller stacks built two high because no block was clear of the gripper."""
         self.crowded = 0
         """Below and grasp starts made coplanar because two blocks lay where the moved one would go, and
-        stack_held starts made held ones because no block was clear of the gripper."""
+        stack_held (pair_held) starts made held ones because no block was clear of the gripper (had room
+        beside it)."""
 
     def draw(
-        self, clear: np.ndarray, under: np.ndarray | None = None, in_fingers: np.ndarray | None = None
+        self,
+        clear: np.ndarray,
+        under: np.ndarray | None = None,
+        in_fingers: np.ndarray | None = None,
+        sides: np.ndarray | None = None,
     ) -> StartDraw:
         """Start types for the worlds whose blocks' clearance from the gripper is ``clear`` ((n, N) bool,
         :meth:`hme.envs.vector.FetchManipulateVectorEnv.blocks_clear_of_gripper`), whose blocks lying
-        under the grip site are ``under`` ((n, N) bool, ``blocks_under_gripper``; None: none is) and whose
-        blocks in the open fingers' footprint are ``in_fingers`` (``blocks_in_open_fingers``; None: none)."""
+        under the grip site are ``under`` ((n, N) bool, ``blocks_under_gripper``; None: none is), whose
+        blocks in the open fingers' footprint are ``in_fingers`` (``blocks_in_open_fingers``; None: none)
+        and where a block put beside each would go, ``sides`` ((n, N) in {-1, 0, 1}, ``pair_sides``; None:
+        beside none)."""
         n: int
         blocks: int
         n, blocks = clear.shape
         under = self._mask(under, clear.shape, "under")
         in_fingers = self._mask(in_fingers, clear.shape, "in_fingers")
+        sides = np.zeros(clear.shape) if sides is None else np.asarray(sides, dtype=np.float64)
+        if sides.shape != clear.shape:
+            raise ValueError(f"sides must have the shape of clear {clear.shape}, got {sides.shape}")
         c = self.config
         u = self.rng.random(n)
         held_keys = self.rng.random((n, blocks))
@@ -234,7 +263,7 @@ class StartSampler:
         drawn = c.drawn_shares()
         ids = np.array([*drawn, COPLANAR], dtype=np.int8)
         kinds = ids[np.searchsorted(np.cumsum(list(drawn.values())), u, side="right")]
-        held_blocks = np.where((kinds == HELD) | (kinds == STACK_HELD), held_keys.argmax(axis=1), -1)
+        held_blocks = np.where(np.isin(kinds, (HELD, STACK_HELD, PAIR_HELD)), held_keys.argmax(axis=1), -1)
         # a below (grasp) start moves the block already under the gripper (between the fingers) if there
         # is one, else a random one (the same keys); two there: coplanar
         occupied = np.where((kinds == GRASP)[:, None], in_fingers, under)
@@ -243,9 +272,10 @@ class StartSampler:
         grip_keys = np.where(occupied, 1.0 + held_keys, held_keys)
         grip_blocks = np.where((kinds == BELOW) | (kinds == GRASP), grip_keys.argmax(axis=1), -1)
         # a stack under a held block leaves that block out and needs its base clear of the gripper (a held
-        # block hangs to the height of a stack of two); none clear: a held start
+        # block hangs to the height of a stack of two); a pair needs room beside its base; else: held
         any_clear = clear.any(axis=1)
-        unstacked = (kinds == STACK_HELD) & ~any_clear
+        roomy = sides != 0.0
+        unstacked = ((kinds == STACK_HELD) & ~any_clear) | ((kinds == PAIR_HELD) & ~roomy.any(axis=1))
         kinds[unstacked] = HELD
         with_held = kinds == STACK_HELD
         limit = np.where(with_held, min(c.height_limit(blocks), blocks - 1), c.height_limit(blocks))
@@ -256,21 +286,25 @@ class StartSampler:
         # a taller stack's base is a random block clear of the gripper; none clear: built two high
         lowered = (kinds == STACK) & (height > 2) & ~any_clear
         height = np.where(lowered, 2, height)
-        base_keys = np.where(
-            clear & ((height[:, None] > 2) | with_held[:, None]), 1.0 + order_keys, order_keys
-        )
-        base = base_keys.argmax(axis=1)
+        # a pair's base: a random block with room beside it
+        paired = kinds == PAIR_HELD
+        needed = np.where(paired[:, None], roomy, clear & ((height[:, None] > 2) | with_held[:, None]))
+        base = np.where(needed, 1.0 + order_keys, order_keys).argmax(axis=1)
         rest_keys = order_keys.copy()
         rest_keys[np.arange(n), base] = -1.0  # the base is not drawn again
         rest = np.argsort(-rest_keys, axis=1, kind="stable")[:, : blocks - 1]
         orders = np.concatenate([base[:, None], rest], axis=1)
         orders = np.where(np.arange(blocks)[None] < height[:, None], orders, -1)
+        # a pair: the base and the first of the rest by the stack keys, beside it on the side it has room
+        pairs = np.where(paired[:, None], orders[:, :2], -1)
+        pair_sides = np.where(paired, sides[np.arange(n), base], 0.0)
         orders[(kinds != STACK) & ~with_held] = -1
-        # the held block of a stack_held start: the first of the others by the held keys
-        in_stack = np.zeros((n, blocks), dtype=bool)
-        in_stack[np.nonzero(orders >= 0)[0], orders[orders >= 0]] = True
-        free_keys = np.where(in_stack, -1.0, held_keys)
-        held_blocks = np.where(with_held, free_keys.argmax(axis=1), held_blocks)
+        # the held block of a stack_held (pair_held) start: the first of the others by the held keys
+        placed = np.concatenate([orders, pairs], axis=1)
+        in_place = np.zeros((n, blocks), dtype=bool)
+        in_place[np.nonzero(placed >= 0)[0], placed[placed >= 0]] = True
+        free_keys = np.where(in_place, -1.0, held_keys)
+        held_blocks = np.where(with_held | paired, free_keys.argmax(axis=1), held_blocks)
         # a grasp start's grip height: uniform over the configured ones (the stack height's uniform, unused)
         levels = np.asarray(c.grasp_heights)
         level = np.minimum((height_u * levels.size).astype(np.int64), levels.size - 1)
@@ -278,15 +312,16 @@ class StartSampler:
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
         self.crowded += int(crowded.sum()) + int(unstacked.sum())
-        return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights)
+        return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights, pairs, pair_sides)
 
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
         """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
         draw and the observation."""
         clear, under = env.blocks_clear_of_gripper(rows), env.blocks_under_gripper(rows)
-        draw = self.draw(clear, under, env.blocks_in_open_fingers(rows))
-        with_held = draw.kinds == STACK_HELD
-        held, stack = (draw.kinds == HELD) | with_held, (draw.kinds == STACK) | with_held
+        sides = env.pair_sides(rows) if self.config.pair_held > 0.0 else None
+        draw = self.draw(clear, under, env.blocks_in_open_fingers(rows), sides)
+        with_held, paired = draw.kinds == STACK_HELD, draw.kinds == PAIR_HELD
+        held, stack = (draw.kinds == HELD) | with_held | paired, (draw.kinds == STACK) | with_held
         below, grasp = draw.kinds == BELOW, draw.kinds == GRASP
         obs = env.arrange_starts(
             rows[held],
@@ -298,6 +333,9 @@ class StartSampler:
             grasp_rows=rows[grasp],
             grasp_blocks=draw.grip_blocks[grasp],
             grasp_heights=draw.grip_heights[grasp],
+            pair_rows=rows[paired],
+            pairs=draw.pairs[paired],
+            pair_sides=draw.pair_sides[paired],
         )
         return draw, obs
 
@@ -311,13 +349,14 @@ class StartSampler:
 
     def metrics(self) -> dict[str, float]:
         """``starts/<type>``: training starts of each type so far (``starts/lowered``: taller stacks built
-        two high; ``starts/below``, ``starts/grasp``, ``starts/stack_held`` and ``starts/crowded`` —
-        below or grasp starts made coplanar, stack_held ones made held — only where those starts are
-        drawn)."""
+        two high; ``starts/below``, ``starts/grasp``, ``starts/stack_held``, ``starts/pair_held`` and
+        ``starts/crowded`` — below or grasp starts made coplanar, stack_held or pair_held ones made held —
+        only where those starts are drawn)."""
         drawn = {
             BELOW: self.config.below > 0.0,
             GRASP: self.config.grasp > 0.0,
             STACK_HELD: self.config.stack_held > 0.0,
+            PAIR_HELD: self.config.pair_held > 0.0,
         }
         names = {k: v for k, v in START_NAMES.items() if drawn.get(k, True)}
         out: dict[str, float] = {f"starts/{name}": int(self.counts[i]) for i, name in names.items()}
@@ -348,6 +387,7 @@ __all__ = [
     "COPLANAR",
     "GRASP",
     "HELD",
+    "PAIR_HELD",
     "STACK",
     "STACK_HELD",
     "START_NAMES",
