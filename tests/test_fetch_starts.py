@@ -72,6 +72,20 @@ def _deepest_penetration(env: FetchManipulateVectorEnv) -> float:
     return worst
 
 
+def _held_through_closed_steps(env: FetchManipulateVectorEnv, rows: np.ndarray, held: np.ndarray):
+    """10 steps with the fingers closed, block ``held[i]`` of world ``rows[i]`` within 1 cm of its grip
+    after each and held at the end; returns the last observation."""
+    closed = np.zeros((env.num_envs, 4))
+    closed[:, 3] = -1.0
+    for _ in range(10):
+        obs, *_ = env.step(closed)
+        grip = obs["observation"][rows, :3]
+        block = obs["observation"][rows[:, None], 10 + 15 * held[:, None] + np.arange(3)]
+        assert np.linalg.norm(block - grip, axis=1).max() < 0.01
+    assert held_blocks(obs["observation"], env.n_blocks)[rows, held].all()
+    return obs
+
+
 @pytest.mark.parametrize("n_blocks", [2, 3, 5])
 def test_held_starts_stay_in_the_closed_grip(n_blocks: int) -> None:
     env, draw, obs, _ = _arranged(n_blocks, 24, StartsConfig(held=1.0))
@@ -132,18 +146,11 @@ def test_stack_held_starts_hold_a_block_over_a_standing_stack(n_blocks: int) -> 
         assert (heights == 2).any() and (heights > 2).any()
     assert _deepest_penetration(env) > -1e-3
     lay = env.layout
-    closed = np.zeros((env.num_envs, 4))
-    closed[:, 3] = -1.0
-    for _ in range(10):
-        obs, *_ = env.step(closed)
-        grip = obs["observation"][rows, :3]
-        block = obs["observation"][rows[:, None], 10 + 15 * held[:, None] + np.arange(3)]
-        assert np.linalg.norm(block - grip, axis=1).max() < 0.01
+    obs = _held_through_closed_steps(env, rows, held)
     achieved = obs["achieved_goal"][rows]
     for k, (row, height) in enumerate(zip(orders, heights, strict=True)):
         for lower, upper in itertools.pairwise(row[:height]):
             assert achieved[k, lay.above_index(int(upper), int(lower))] == 1  # the stack still stands
-    assert held_blocks(obs["observation"], n_blocks)[rows, held].all()
     assert _deepest_penetration(env) > -1e-3
 
 
@@ -164,20 +171,13 @@ def test_pair_held_starts_hold_a_block_over_a_pyramid_base(n_blocks: int) -> Non
     assert ((base[..., 0] > 1.05 + 0.025) & (base[..., 0] < 1.55 - 0.025)).all()  # wholly on the table
     assert _deepest_penetration(env) > -1e-3
     lay = env.layout
-    closed = np.zeros((env.num_envs, 4))
-    closed[:, 3] = -1.0
-    for _ in range(10):
-        obs, *_ = env.step(closed)
-        grip = obs["observation"][rows, :3]
-        block = obs["observation"][rows[:, None], 10 + 15 * held[:, None] + np.arange(3)]
-        assert np.linalg.norm(block - grip, axis=1).max() < 0.01
+    obs = _held_through_closed_steps(env, rows, held)
     resting = block_positions(obs["observation"], n_blocks)[rows[:, None], pairs]
     assert np.abs(resting - base).max() < 1e-3  # the pair rests where it was put
     achieved = obs["achieved_goal"][rows]
     for k, (a, b) in enumerate(pairs):
         assert achieved[k, lay.close_index(int(a), int(b))] == 1
         assert achieved[k, lay.on_table_index(int(a))] == 1 and achieved[k, lay.on_table_index(int(b))] == 1
-    assert held_blocks(obs["observation"], n_blocks)[rows, held].all()
     assert _deepest_penetration(env) > -1e-3
 
 
