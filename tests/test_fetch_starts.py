@@ -211,6 +211,26 @@ def test_a_carry_and_a_release_from_a_start_with_a_block_held_builds_the_taller_
     assert (classes == CLASS_NAMES.index(built)).all()
 
 
+def test_pairs_are_refused_unless_two_blocks_and_a_side_are_given() -> None:
+    env = FetchManipulateVectorEnv(1, n_blocks=3, num_threads=1)
+    env.reset(seed=0)
+    empty, no_stack = np.zeros(0, dtype=np.int64), np.zeros((0, 3), np.int64)
+    with pytest.raises(ValueError, match=r"pair_rows \[0\] need pairs and pair_sides"):
+        env.arrange_starts(empty, empty, empty, no_stack, pair_rows=[0], pairs=[[0, 1]])
+    with pytest.raises(ValueError, match=r"two different blocks in 0\.\.2, got \[\[1, 1\]\]"):
+        env.arrange_starts(empty, empty, empty, no_stack, pair_rows=[0], pairs=[[1, 1]], pair_sides=[1.0])
+    with pytest.raises(ValueError, match=r"sides must be \+1 or -1, got \[0\.0\]"):
+        env.arrange_starts(empty, empty, empty, no_stack, pair_rows=[0], pairs=[[0, 1]], pair_sides=[0.0])
+    world, ids = env._world, env._ids
+    grip = world.site_xpos[0, ids.grip_site, :2]
+    for block, (dx, dy) in enumerate([(0.16, 0.0), (-0.12, 0.2), (-0.12, -0.2)]):
+        world.qpos[0, ids.block_qpos[block, :2]] = grip + np.array([dx, dy])
+    # block 0's centre lies 5 cm from the table's far edge: room only on the side towards the gripper
+    assert env.pair_sides(np.array([0]))[0].tolist() == [-1.0, -1.0, -1.0]
+    world.qpos[0, ids.block_qpos[1, :2]] = grip + np.array([0.16 - 0.06, 0.0])  # and now a block lies there
+    assert env.pair_sides(np.array([0]))[0, 0] == 0.0
+
+
 def test_pair_held_starts_take_a_base_with_room_and_start_held_where_none_has() -> None:
     sampler = StartSampler(StartsConfig(pair_held=1.0), 4, np.random.default_rng(0))
     sides = np.zeros((40, 4))
