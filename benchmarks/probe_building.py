@@ -1,0 +1,209 @@
+"""Does a policy put the third block on? Direct rollouts towards stacks of three and pyramids.
+
+``python benchmarks/probe_building.py RUN_DIR [RUN_DIR ...] --rollouts 96 --out PREFIX``
+
+Each run is copied and loaded as :mod:`probe_grasp` does (the runs may be training). Its policy then pursues
+one goal per rollout directly, without the planner, for the run's evaluation horizon, from
+
+* **stack_held** starts (``trainer.starts.stack_held``: a stack of two, the third block in the closed
+  gripper), towards the stack of three with the held block on top;
+* **pair_held** starts (``trainer.starts.pair_held``: two blocks side by side, the third one held), towards
+  the pyramid with the held block on both;
+* **coplanar** starts (the evaluation's), towards the same goals.
+
+A goal is the configuration of the start's blocks with the held block put on the stack (on the pair), so
+from its start it is one carry and a release away. Worlds whose start fell back to a held one (no room for
+the stack or the pair) are left out and counted. With the deterministic policy (tanh of the mean, as
+evaluation) and the stochastic one (as training). Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hme.envs.fetch_scene import BLOCK_HALF_SIZE
+from hme.envs.vector import FetchManipulateVectorEnv
+from hme.fetch.diagnostics import block_positions, held_blocks
+from hme.fetch.starts import PAIR_HELD, STACK_HELD, StartSampler, StartsConfig
+from hme.goals.evaluation import CLASS_NAMES, classify_codes
+from hme.semantics.configuration import pack_configurations
+from hme.semantics.layout import configurations_from_positions
+from probe_grasp import horizon, loaded_copy, metrics_row, perceived_on_table_z, reseed_policy
+
+BUILDS = {"stack_held": ("S3", STACK_HELD), "pair_held": ("P3", PAIR_HELD)}
+"""Each start type with a block held over others: the class one release builds from it, and its id."""
+POLICIES = ("deterministic", "stochastic")
+STARTS = ("stack_held", "pair_held", "coplanar")
+
+
+def held_over_goals(
+    env: FetchManipulateVectorEnv, start: str, seed: int, on_table_z: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reset ``env`` and arrange ``start`` starts; returns (K,) whether each world got one (not a held
+    fallback), (K, D) its goal (its blocks with the held one put on top) and (K,) the held block."""
+    k, n_blocks = env.num_envs, env.n_blocks
+    env.reset(seed=seed)
+    sampler = StartSampler(StartsConfig(**{start: 1.0}), n_blocks, np.random.default_rng(seed))
+    draw, obs = sampler.start(env, np.arange(k))
+    placed = draw.kinds == BUILDS[start][1]
+    positions = block_positions(obs["observation"], n_blocks).astype(np.float64)
+    rows = np.arange(k)
+    if start == "stack_held":
+        top = draw.orders[rows, np.maximum((draw.orders >= 0).sum(axis=1) - 1, 0)]
+        under = positions[rows, top]
+    else:
+        under = positions[rows[:, None], np.maximum(draw.pairs, 0)].mean(axis=1)
+    target = positions.copy()
+    target[rows, draw.held_blocks] = under + np.array([0.0, 0.0, 2.0 * BLOCK_HALF_SIZE])
+    return placed, configurations_from_positions(target, on_table_z), draw.held_blocks
+
+
+def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], steps: int) -> dict[str, Any]:
+    """``steps`` steps of ``act`` from ``obs``; returns (K, T+1, D) configurations and (K, T+1, O)
+    observations."""
+    configs, observations = [obs["achieved_goal"]], [obs["observation"]]
+    for _ in range(steps):
+        obs, *_ = env.step(act(obs["observation"], obs["achieved_goal"], obs["desired_goal"]))
+        configs.append(obs["achieved_goal"])
+        observations.append(obs["observation"])
+    return {"configs": np.stack(configs, axis=1), "observations": np.stack(observations, axis=1)}
+
+
+def summarise(
+    trajectory: dict[str, Any], goals: np.ndarray, held: np.ndarray, class_name: str, n_blocks: int
+) -> dict[str, Any]:
+    """Shares of the rollouts that end in their goal, pass through it, end in its class and still hold,
+    at the last step, the block they started with (``held``; -1: none)."""
+    configs, observations = trajectory["configs"], trajectory["observations"]
+    in_goal = (configs == goals[:, None]).all(axis=-1)
+    classes = classify_codes(pack_configurations(configs[:, -1], check=False), n_blocks)
+    rows = np.arange(configs.shape[0])
+    holding = held_blocks(observations[:, -1], n_blocks)[rows, np.maximum(held, 0)] & (held >= 0)
+    return {
+        "rollouts": int(configs.shape[0]),
+        "end_goal": float(in_goal[:, -1].mean()),
+        "ever_goal": float(in_goal[:, 1:].any(axis=1).mean()),
+        "end_class": float((classes == CLASS_NAMES.index(class_name)).mean()),
+        "still_held": float(holding.mean()),
+    }
+
+
+def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """Copy, load and probe one run."""
+    with loaded_copy(run_dir) as (run, rows):
+        trainer: Any = run.trainer
+        n_blocks = int(trainer.settings.n_blocks)
+        if n_blocks != 3:
+            raise SystemExit(f"{run_dir}: the probe needs a 3-block run, got n_blocks={n_blocks}")
+        steps, steps_from = horizon(run)
+        on_table_z = perceived_on_table_z(run)
+        row = metrics_row(rows, run.epoch)
+        info: dict[str, Any] = {
+            "run_dir": str(run_dir),
+            "checkpoint_epoch": run.epoch,
+            "env_steps": int(float(row["env_steps"])) if row else None,
+            "steps": steps,
+            "steps_from": steps_from,
+        }
+        acts = {"deterministic": trainer.act_deterministic, "stochastic": trainer.act}
+        env = FetchManipulateVectorEnv(args.rollouts, n_blocks=3, num_threads=1, on_table_z=on_table_z)
+        results: dict[str, Any] = {}
+        try:
+            for policy in POLICIES:
+                for start, (class_name, _) in BUILDS.items():
+                    for from_start in (start, "coplanar"):
+                        began = time.perf_counter()
+                        placed, goals, held = held_over_goals(env, start, args.seed, on_table_z)
+                        if from_start == "coplanar":
+                            obs, _ = env.reset(seed=args.seed + 1, options={"goals": goals})
+                            held = np.full_like(held, -1)
+                        else:
+                            obs = env.set_goals(goals)
+                        reseed_policy(trainer.agent, args.seed)
+                        trajectory = roll(env, acts[policy], obs, steps)
+                        keep = {name: value[placed] for name, value in trajectory.items()}
+                        numbers = summarise(keep, goals[placed], held[placed], class_name, 3)
+                        numbers["fallbacks"] = int((~placed).sum())
+                        key = f"{policy}/{from_start}->{class_name}"
+                        results[key] = numbers
+                        print(
+                            f"  {run_dir.name}: {key}: end goal {numbers['end_goal']:.2f}, ever "
+                            f"{numbers['ever_goal']:.2f}, end {class_name} {numbers['end_class']:.2f} "
+                            f"({time.perf_counter() - began:.0f} s)",
+                            flush=True,
+                        )
+        finally:
+            env.close()
+    return {**info, "results": results}
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """One table per run."""
+    lines = [
+        "# Building probe: the third block put on a stack of two or a pyramid's base",
+        "",
+        f"Command: `{report['command']}`  ",
+        f"Commit: `{report['commit']}`, seed {report['seed']}, {report['rollouts']} worlds per cell (less "
+        "the fallbacks: starts with no room for the stack or the pair, left out).",
+        "",
+        "Goal = the start's blocks with the held one put on the stack (on the pair): one carry and a release "
+        "away from a stack_held (pair_held) start; coplanar rows pursue the same goals from the evaluation's "
+        "starts. end goal: last configuration = goal; ever: at some step after the start; end class: the "
+        "last configuration is in the class; still held: the start's held block in the grip at the end.",
+        "",
+    ]
+    for run in report["runs"]:
+        lines += [
+            f"## {Path(run['run_dir']).name}",
+            "",
+            f"Checkpoint epoch {run['checkpoint_epoch']} ({run['env_steps']} env steps), {run['steps']} "
+            f"steps per rollout ({run['steps_from']}).",
+            "",
+            "| policy | start -> goal | rollouts | fallbacks | end goal | ever goal | end class | still held "
+            "|",
+            "|---|---|---:|---:|---:|---:|---:|---:|",
+        ]
+        for key, n in run["results"].items():
+            policy, cell = key.split("/", 1)
+            lines.append(
+                f"| {policy} | {cell} | {n['rollouts']} | {n['fallbacks']} | {n['end_goal']:.3f} | "
+                f"{n['ever_goal']:.3f} | {n['end_class']:.3f} | {n['still_held']:.3f} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dirs", nargs="+", type=Path, help="3-block run directories (read only)")
+    parser.add_argument("--rollouts", type=int, default=96, help="worlds per start type and policy")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/building_probe"))
+    args = parser.parse_args(argv)
+    if args.rollouts < 1:
+        parser.error(f"--rollouts must be at least 1, got {args.rollouts}")
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
+    report = {
+        "command": " ".join(["python", "benchmarks/probe_building.py", *(argv or sys.argv[1:])]),
+        "commit": commit.strip(),
+        "seed": args.seed,
+        "rollouts": args.rollouts,
+        "runs": [probe_run(run_dir, args) for run_dir in args.run_dirs],
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
+    args.out.with_suffix(".md").write_text(markdown(report))
+    print(f"wrote {args.out.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
