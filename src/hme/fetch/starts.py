@@ -26,9 +26,9 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
 * ``stack_held``: probability that it starts on a pre-built stack of ``2..min(max_height, N - 1)`` blocks
   (heights drawn as for ``stack``) with one more block (uniform among the rest) held in the closed
   gripper, so that putting it on top is a carry and a release (DECSTR draws its held block and its stack
-  independently, so a quarter of its stacks come with a block held). Needs three blocks or more; the base
-  is drawn among the blocks far enough from the gripper for the held block to clear the stack — if none
-  is, the world starts as a held one and is counted in ``starts/crowded``;
+  independently, so at 3 blocks a quarter of its stacks of two come with the third block held). Needs
+  three blocks or more; the base is drawn among the blocks far enough from the gripper for the held block
+  to clear the stack — if none is, the world starts as a held one and is counted in ``starts/crowded``;
 * ``pair_held``: probability that it starts with two blocks side by side on the table (a pyramid's base:
   5.5 cm apart along x, close) and one more block (uniform among the rest) held in the closed gripper, so
   that a pyramid is a carry and a release onto both. Needs three blocks or more; the base is drawn among
