@@ -82,12 +82,17 @@ RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 REPORTED = {  # run: the warnings its rows give (docs/learner.md, "When the critic diverges")
     "fetch_learning/ablation_gamma_099_s0": ["epoch 24: the critic diverges"],
     "fetch_learning/learners2_tiny_s0": ["epoch 14: the critic breaks down", "epoch 27: the critic diverges"],
+    "fetch_lifting/b3_from_h128_s1": ["epoch 7: the critic breaks down"],
     "fetch_lifting/below_held_future_s2": ["epoch 116: the critic breaks down"],
     "fetch_lifting/below_stratified_s0": [
         "epoch 52: the critic diverges",
         "epoch 57: the critic breaks down",
     ],
     "fetch_lifting/decstr_s0": ["epoch 69: the critic breaks down"],
+    "fetch_social_3blocks/individual/seed1": [
+        "epoch 8: the critic diverges",
+        "epoch 8: the critic breaks down",
+    ],
 }
 
 
@@ -110,7 +115,8 @@ def _replay_rows(run: str) -> list[str]:
 def test_the_recorded_runs_are_reported_where_their_critic_broke_down() -> None:
     runs = [
         path.parent.relative_to(RESULTS).as_posix()
-        for path in sorted(RESULTS.glob("fetch_l*/*/metrics.csv"))
+        for pattern in ("fetch_l*/*/metrics.csv", "fetch_social_3blocks/*/*/metrics.csv")
+        for path in sorted(RESULTS.glob(pattern))
         if "trainer" in json.loads((path.parent / "config.json").read_text())  # not the SB3 reference
     ]
     assert len(runs) >= 30 and set(REPORTED) <= set(runs)

@@ -7,8 +7,8 @@ Two signs, each reported once per run:
   sequence allows (the runaway case);
 * **a critic-loss jump**: the epoch's mean critic loss exceeds ``LOSS_JUMP`` times the median of the
   run's earlier epochs (after ``MIN_EPOCHS`` of them), which also catches a breakdown whose Q stays under
-  the bound. In the recorded runs that learn, no epoch's loss is above 3.1x that median; in the four that
-  broke down, the jump was 12.8x to millions.
+  the bound. In the recorded runs that learn, no epoch's loss is above 3.9x that median; in the six that
+  broke down, the jump was 10.9x to millions.
 
 The watch only reads the losses: it draws no random numbers and adds no metric. Its history is part of
 the trainer's checkpoint, so a resumed run keeps the median of all its epochs.
@@ -24,8 +24,9 @@ import numpy as np
 LOSS_JUMP = 10.0
 """An epoch's critic loss this many times the median of the earlier epochs' is a breakdown."""
 
-MIN_EPOCHS = 10
-"""Earlier epochs needed before the loss jump is tested (the first epochs' losses still settle)."""
+MIN_EPOCHS = 5
+"""Earlier epochs needed before the loss jump is tested (the first epochs' losses still settle; a 3-block run
+from a 2-block policy broke down at its 7th epoch, which 10 would have missed)."""
 
 
 class CriticWatch:
@@ -70,7 +71,7 @@ class CriticWatch:
             return None
         return (
             f"its loss {loss:.3g} is {loss / usual:.0f}x the median {usual:.3g} of the {len(self.losses)} "
-            f"epochs before (above {LOSS_JUMP:g}x; the recorded runs that learn stay at or under 3.1x)"
+            f"epochs before (above {LOSS_JUMP:g}x; the recorded runs that learn stay at or under 3.9x)"
         )
 
     def state_dict(self) -> dict[str, Any]:
