@@ -241,6 +241,47 @@ def test_pair_held_starts_take_a_base_with_room_and_start_held_where_none_has() 
     assert sampler.metrics()["starts/crowded"] == 20 and sampler.metrics()["starts/pair_held"] == 20
 
 
+@pytest.mark.parametrize("n_blocks", [3, 5])
+def test_a_stack_under_the_held_block_is_one_opening_from_the_taller_stack(n_blocks: int) -> None:
+    config = StartsConfig(stack_held=1.0, stack_held_under=1.0, stack_of_two=0.0)
+    env, draw, obs, sampler = _arranged(n_blocks, 24, config, seed=5)
+    under = draw.kinds == STACK_HELD
+    assert (draw.under_grip == under).all() and under.sum() + sampler.metrics()["starts/crowded"] == 24
+    assert under.sum() >= (24 if n_blocks == 3 else 8) and (draw.kinds[~under] == HELD).all()
+    rows = np.flatnonzero(under)
+    orders, held = draw.orders[rows], draw.held_blocks[rows]
+    assert ((orders >= 0).sum(axis=1) == 2).all()  # two high whatever stack_of_two says
+    first = obs["observation"]
+    base = block_positions(first, n_blocks)[rows, orders[:, 0]]
+    assert np.abs(base[:, :2] - first[rows, :2]).max() < 1e-6  # right below the grip site
+    assert _deepest_penetration(env) > -1e-3
+    obs = _held_through_closed_steps(env, rows, held)
+    assert _deepest_penetration(env) > -1e-3
+    opened = np.zeros((env.num_envs, 4))
+    opened[:, 3] = 1.0
+    for _ in range(10):
+        obs, *_ = env.step(opened)
+    if n_blocks == 3:  # the other blocks are all in the stack: the class is the stack of three
+        classes = classify_codes(pack_configurations(obs["achieved_goal"][rows], check=False), 3)
+        assert (classes == CLASS_NAMES.index("S3")).all()
+    lay = env.layout
+    achieved = obs["achieved_goal"][rows]
+    for k, (lower, upper) in enumerate(orders[:, :2]):
+        assert achieved[k, lay.above_index(int(upper), int(lower))] == 1
+        assert achieved[k, lay.above_index(int(held[k]), int(upper))] == 1  # the released block is on top
+
+
+def test_the_share_of_stacks_under_the_held_block_follows_stack_held_under() -> None:
+    config = StartsConfig(stack_held=0.5, stack_held_under=0.4, held=0.2)
+    sampler = StartSampler(config, 3, np.random.default_rng(6))
+    draw = sampler.draw(np.ones((4000, 3), dtype=bool))
+    with_held = draw.kinds == STACK_HELD
+    assert abs(with_held.mean() - 0.5) < 0.04 and not draw.under_grip[~with_held].any()
+    assert abs(draw.under_grip[with_held].mean() - 0.4) < 0.05  # +-4 sd of 2000 draws
+    plain = StartSampler(StartsConfig(stack_held=0.5, held=0.2), 3, np.random.default_rng(6))
+    assert (plain.draw(np.ones((4000, 3), dtype=bool)).kinds == draw.kinds).all()  # no number drawn
+
+
 def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
     sampler = StartSampler(StartsConfig(stack_held=1.0), 3, np.random.default_rng(0))
     draw = sampler.draw(np.zeros((20, 3), dtype=bool))

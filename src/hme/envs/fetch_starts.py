@@ -145,6 +145,18 @@ def pair_sides(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarra
     return result
 
 
+def move_under_grip(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
+    """Move block ``blocks[i]`` of world ``rows[i]`` flat onto the table right below that world's grip site,
+    at rest, without looking for other blocks there (the caller moves or has checked them: the base of a
+    stack built under a held block)."""
+    rows, blocks = _one_block_per_world(ids, rows, blocks, "blocks moved under the grip site")
+    qpos = ids.block_qpos[blocks]
+    world.qpos[rows[:, None], qpos[:, :2]] = world.site_xpos[rows, ids.grip_site][:, :2]
+    world.qpos[rows, qpos[:, 2]] = BLOCK_REST_Z
+    world.qpos[rows[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
+    world.qvel[rows[:, None], ids.block_dof[blocks]] = 0.0
+
+
 def place_below(world: WorldArrays, ids: SceneIds, rows: np.ndarray, blocks: np.ndarray) -> None:
     """Put block ``blocks[i]`` of world ``rows[i]`` on the table right below that world's grip site."""
     where = f"within {MIN_BLOCK_SPACING:.4f} m of the grip site's table position"
@@ -225,6 +237,7 @@ __all__ = [
     "blocks_in_open_fingers",
     "blocks_under_grip",
     "hold_blocks",
+    "move_under_grip",
     "pair_blocks",
     "pair_sides",
     "place_below",

@@ -228,6 +228,7 @@ class FetchManipulateVectorEnv(VectorEnv):
         pair_rows: np.ndarray | None = None,
         pairs: np.ndarray | None = None,
         pair_sides: np.ndarray | None = None,
+        under_rows: np.ndarray | None = None,
     ) -> ObsDict:
         """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
         ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
@@ -235,11 +236,19 @@ class FetchManipulateVectorEnv(VectorEnv):
         ``below_blocks[i]`` right below its gripper, world ``grasp_rows[i]`` has its gripper lowered around
         block ``grasp_blocks[i]`` with the fingers open (or above it, the grip site ``grasp_heights[i]`` m
         above the block's centre; None: all at 0), world ``pair_rows[i]`` has block ``pairs[i, 1]`` beside
-        block ``pairs[i, 0]`` on the side ``pair_sides[i]`` (:meth:`pair_sides`); returns the observation."""
+        block ``pairs[i, 0]`` on the side ``pair_sides[i]`` (:meth:`pair_sides`), and the stacks of the worlds
+        of ``stack_rows`` also in ``under_rows`` are built right below the grip site (their base moved there
+        first); returns the observation."""
         held_rows = np.asarray(held_rows, dtype=np.int64)
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
         below_rows, below_blocks = self._rows_with_blocks(below_rows, below_blocks, "below")
         grasp_rows, grasp_blocks = self._rows_with_blocks(grasp_rows, grasp_blocks, "grasp")
+        if under_rows is not None and np.asarray(under_rows).size:
+            under = np.isin(stack_rows, np.asarray(under_rows, dtype=np.int64))
+            if under.sum() != np.unique(np.asarray(under_rows)).size:
+                raise ValueError(f"under_rows {np.asarray(under_rows).tolist()} must be stack rows")
+            bases = np.asarray(stack_orders, dtype=np.int64)[under, 0]
+            fetch_starts.move_under_grip(self._world, self._ids, stack_rows[under], bases)
         if held_rows.size:
             fetch_starts.hold_blocks(self._world, self._ids, held_rows, held_blocks)
         if stack_rows.size:

@@ -29,6 +29,10 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   independently, so at 3 blocks a quarter of its stacks of two come with the third block held). Needs
   three blocks or more; the base is drawn among the blocks far enough from the gripper for the held block
   to clear the stack — if none is, the world starts as a held one and is counted in ``starts/crowded``;
+  With ``stack_held_under`` a share of them has the stack, two high, right below the held block
+  instead (its base moved under the grip site, the held block 1 cm above its top): opening the fingers
+  builds the taller stack, a start one release away (where another block lies under the grip site, the
+  world starts as a held one, ``starts/crowded``);
 * ``pair_held``: probability that it starts with two blocks side by side on the table (a pyramid's base:
   5.5 cm apart along x, close) and one more block (uniform among the rest) held in the closed gripper, so
   that a pyramid is a carry and a release onto both. Needs three blocks or more; the base is drawn among
@@ -101,6 +105,13 @@ class StartsConfig(BaseModel):
         le=1.0,
         description="Probability of a start with two blocks side by side on the table and one more in the "
         "closed gripper (three blocks or more).",
+    )
+    stack_held_under: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Share of stack_held starts whose stack (two high) stands right below the held block, so "
+        "that opening the fingers builds the taller stack.",
     )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
@@ -210,6 +221,8 @@ class StartDraw:
     """(n, 2) the blocks of each pair_held start's pair, the one that stays first (-1 elsewhere)."""
     pair_sides: np.ndarray
     """(n,) the side (+1 or -1 along x) of the first block where the second goes (0 elsewhere)."""
+    under_grip: np.ndarray
+    """(n,) bool: stack_held starts whose stack is built right below the held block."""
 
 
 class StartSampler:
@@ -271,11 +284,18 @@ class StartSampler:
         kinds[crowded] = COPLANAR
         grip_keys = np.where(occupied, 1.0 + held_keys, held_keys)
         grip_blocks = np.where((kinds == BELOW) | (kinds == GRASP), grip_keys.argmax(axis=1), -1)
-        # a stack under a held block leaves that block out and needs its base clear of the gripper (a held
+        # a stack_held start's own place in its share of the type uniform says whether its stack stands
+        # right under the held block (stack_held_under); no new number is drawn
+        cumulative = np.cumsum(list(drawn.values()))
+        low = cumulative[list(drawn).index(STACK_HELD)] - c.stack_held
+        beneath = (kinds == STACK_HELD) & ((u - low) < c.stack_held_under * c.stack_held)
+        # a stack beside a held block leaves that block out and needs its base clear of the gripper (a held
         # block hangs to the height of a stack of two); a pair needs room beside its base; else: held
         any_clear = clear.any(axis=1)
         roomy = sides != 0.0
-        unstacked = ((kinds == STACK_HELD) & ~any_clear) | ((kinds == PAIR_HELD) & ~roomy.any(axis=1))
+        unstacked = ((kinds == STACK_HELD) & ~beneath & ~any_clear) | (
+            (kinds == PAIR_HELD) & ~roomy.any(axis=1)
+        )
         kinds[unstacked] = HELD
         with_held = kinds == STACK_HELD
         limit = np.where(with_held, min(c.height_limit(blocks), blocks - 1), c.height_limit(blocks))
@@ -285,10 +305,12 @@ class StartSampler:
         height = np.where((height_u < c.stack_of_two) | (limit == 2), 2, taller)
         # a taller stack's base is a random block clear of the gripper; none clear: built two high
         lowered = (kinds == STACK) & (height > 2) & ~any_clear
-        height = np.where(lowered, 2, height)
+        height = np.where(lowered | beneath, 2, height)
         # a pair's base: a random block with room beside it
         paired = kinds == PAIR_HELD
-        needed = np.where(paired[:, None], roomy, clear & ((height[:, None] > 2) | with_held[:, None]))
+        needed = np.where(
+            paired[:, None], roomy, clear & ((height[:, None] > 2) | (with_held & ~beneath)[:, None])
+        )
         base = np.where(needed, 1.0 + order_keys, order_keys).argmax(axis=1)
         rest_keys = order_keys.copy()
         rest_keys[np.arange(n), base] = -1.0  # the base is not drawn again
@@ -305,14 +327,21 @@ class StartSampler:
         in_place[np.nonzero(placed >= 0)[0], placed[placed >= 0]] = True
         free_keys = np.where(in_place, -1.0, held_keys)
         held_blocks = np.where(with_held | paired, free_keys.argmax(axis=1), held_blocks)
+        # a stack built under the held block moves every block it uses; another block there: a held start
+        moved = in_place.copy()
+        moved[np.arange(n), np.maximum(held_blocks, 0)] |= held_blocks >= 0
+        blocked = beneath & (under & ~moved).any(axis=1)
+        kinds[blocked] = HELD
+        orders[blocked] = -1
+        beneath &= ~blocked
         # a grasp start's grip height: uniform over the configured ones (the stack height's uniform, unused)
         levels = np.asarray(c.grasp_heights)
         level = np.minimum((height_u * levels.size).astype(np.int64), levels.size - 1)
         grip_heights = np.where(kinds == GRASP, levels[level], 0.0)
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
-        self.crowded += int(crowded.sum()) + int(unstacked.sum())
-        return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights, pairs, pair_sides)
+        self.crowded += int(crowded.sum()) + int(unstacked.sum()) + int(blocked.sum())
+        return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights, pairs, pair_sides, beneath)
 
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
         """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
@@ -336,6 +365,7 @@ class StartSampler:
             pair_rows=rows[paired],
             pairs=draw.pairs[paired],
             pair_sides=draw.pair_sides[paired],
+            under_rows=rows[draw.under_grip],
         )
         return draw, obs
 
