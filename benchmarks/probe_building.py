@@ -6,7 +6,8 @@ Each run is copied and loaded as :mod:`probe_grasp` does (the runs may be traini
 one goal per rollout directly, without the planner, for the run's evaluation horizon, from
 
 * **stack_held** starts (``trainer.starts.stack_held``: a stack of two, the third block in the closed
-  gripper), towards the stack of three with the held block on top;
+  gripper), towards the stack of three with the held block on top; with ``--under``, their stack stands
+  right below the held block (``trainer.starts.stack_held_under``: one opening from the stack of three);
 * **pair_held** starts (``trainer.starts.pair_held``: two blocks side by side, the third one held), towards
   the pyramid with the held block on both;
 * **coplanar** starts (the evaluation's), towards the same goals.
@@ -45,13 +46,14 @@ STARTS = ("stack_held", "pair_held", "coplanar")
 
 
 def held_over_goals(
-    env: FetchManipulateVectorEnv, start: str, seed: int, on_table_z: float
+    env: FetchManipulateVectorEnv, start: str, seed: int, on_table_z: float, under: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Reset ``env`` and arrange ``start`` starts; returns (K,) whether each world got one (not a held
     fallback), (K, D) its goal (its blocks with the held one put on top) and (K,) the held block."""
     k, n_blocks = env.num_envs, env.n_blocks
     env.reset(seed=seed)
-    sampler = StartSampler(StartsConfig(**{start: 1.0}), n_blocks, np.random.default_rng(seed))
+    shares = {start: 1.0, "stack_held_under": 1.0 if under and start == "stack_held" else 0.0}
+    sampler = StartSampler(StartsConfig(**shares), n_blocks, np.random.default_rng(seed))
     draw, obs = sampler.start(env, np.arange(k))
     placed = draw.kinds == BUILDS[start][1]
     positions = block_positions(obs["observation"], n_blocks).astype(np.float64)
@@ -121,7 +123,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                 for start, (class_name, _) in BUILDS.items():
                     for from_start in (start, "coplanar"):
                         began = time.perf_counter()
-                        placed, goals, held = held_over_goals(env, start, args.seed, on_table_z)
+                        placed, goals, held = held_over_goals(env, start, args.seed, on_table_z, args.under)
                         if from_start == "coplanar":
                             obs, _ = env.reset(seed=args.seed + 1, options={"goals": goals})
                             held = np.full_like(held, -1)
@@ -157,7 +159,12 @@ def markdown(report: dict[str, Any]) -> str:
         "Goal = the start's blocks with the held one put on the stack (on the pair): one carry and a release "
         "away from a stack_held (pair_held) start; coplanar rows pursue the same goals from the evaluation's "
         "starts. end goal: last configuration = goal; ever: at some step after the start; end class: the "
-        "last configuration is in the class; still held: the start's held block in the grip at the end.",
+        "last configuration is in the class; still held: the start's held block in the grip at the end."
+        + (
+            " stack_held starts here have their stack right below the held block (--under)."
+            if report["under"]
+            else ""
+        ),
         "",
     ]
     for run in report["runs"]:
@@ -186,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("run_dirs", nargs="+", type=Path, help="3-block run directories (read only)")
     parser.add_argument("--rollouts", type=int, default=96, help="worlds per start type and policy")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--under", action="store_true", help="stack_held starts with the stack right below the held block"
+    )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/building_probe"))
     args = parser.parse_args(argv)
     if args.rollouts < 1:
@@ -196,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         "commit": commit.strip(),
         "seed": args.seed,
         "rollouts": args.rollouts,
+        "under": args.under,
         "runs": [probe_run(run_dir, args) for run_dir in args.run_dirs],
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -242,7 +242,7 @@ def test_pair_held_starts_take_a_base_with_room_and_start_held_where_none_has() 
 
 
 @pytest.mark.parametrize("n_blocks", [3, 5])
-def test_a_stack_under_the_held_block_is_one_opening_from_the_taller_stack(n_blocks: int) -> None:
+def test_a_stack_under_the_held_block_takes_it_when_the_fingers_open(n_blocks: int) -> None:
     config = StartsConfig(stack_held=1.0, stack_held_under=1.0, stack_of_two=0.0)
     env, draw, obs, sampler = _arranged(n_blocks, 24, config, seed=5)
     under = draw.kinds == STACK_HELD
@@ -254,6 +254,9 @@ def test_a_stack_under_the_held_block_is_one_opening_from_the_taller_stack(n_blo
     first = obs["observation"]
     base = block_positions(first, n_blocks)[rows, orders[:, 0]]
     assert np.abs(base[:, :2] - first[rows, :2]).max() < 1e-6  # right below the grip site
+    if n_blocks == 3:  # held 5.97 cm above the top block: perceived as the stack of three already
+        at_start = classify_codes(pack_configurations(obs["achieved_goal"][rows], check=False), 3)
+        assert (at_start == CLASS_NAMES.index("S3")).all()
     assert _deepest_penetration(env) > -1e-3
     obs = _held_through_closed_steps(env, rows, held)
     assert _deepest_penetration(env) > -1e-3

@@ -31,8 +31,9 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   to clear the stack — if none is, the world starts as a held one and is counted in ``starts/crowded``;
   With ``stack_held_under`` a share of them has the stack, two high, right below the held block
   instead (its base moved under the grip site, the held block 1 cm above its top): opening the fingers
-  builds the taller stack, a start one release away (where another block lies under the grip site, the
-  world starts as a held one, ``starts/crowded``);
+  puts it on the stack. The held block's centre is then 5.97 cm above the top block's, inside ``above``'s
+  3–6 cm, so the start is already perceived as the taller stack (where another block lies under the grip
+  site, the world starts as a held one, ``starts/crowded``);
 * ``pair_held``: probability that it starts with two blocks side by side on the table (a pyramid's base:
   5.5 cm apart along x, close) and one more block (uniform among the rest) held in the closed gripper, so
   that a pyramid is a carry and a release onto both. Needs three blocks or more; the base is drawn among
@@ -110,8 +111,8 @@ class StartsConfig(BaseModel):
         0.0,
         ge=0.0,
         le=1.0,
-        description="Share of stack_held starts whose stack (two high) stands right below the held block, so "
-        "that opening the fingers builds the taller stack.",
+        description="Share of stack_held starts whose stack (two high) stands right below the held block "
+        "(opening the fingers puts it on the stack; the start is already perceived as the taller stack).",
     )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
