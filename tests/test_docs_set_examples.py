@@ -18,6 +18,7 @@ DOCUMENTS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / 
 SET_OPTION = re.compile(r"--set[ =]+([A-Za-z_][\w.]*)=(\[[^\]]*\]|[^\s`\"',;)]+)")
 PLACEHOLDER = re.compile(r"^[A-Z]$")  # `trainer.physics_threads=N`: the key is checked with a number
 PRESETS = ("individual", "maze-four-rooms-p10")  # one of each trainer kind
+SCALES = ("tiny", "small")  # 2 and 3 blocks: some options need three
 
 
 def documented_overrides() -> list[tuple[str, str]]:
@@ -43,12 +44,14 @@ def test_the_documents_hold_set_examples() -> None:
 def test_every_documented_set_parses(where: str, override: str) -> None:
     errors = []
     for preset in PRESETS:
-        try:
-            resolve(preset, "tiny", [override])
-            return
-        except ConfigError as err:
-            errors.append(f"{preset}: {err}")
-    pytest.fail(f"{where}: --set {override} is refused by every trainer kind:\n" + "\n".join(errors))
+        for scale in SCALES:
+            try:
+                resolve(preset, scale, [override])
+                return
+            except ConfigError as err:
+                errors.append(f"{preset} ({scale}): {err}")
+    refused = f"{where}: --set {override} is refused by every trainer kind and scale:\n"
+    pytest.fail(refused + "\n".join(errors))
 
 
 def documented_sessions() -> list[tuple[str, str, str]]:
