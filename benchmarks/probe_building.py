@@ -21,14 +21,12 @@ evaluation) and the stochastic one (as training). Writes ``PREFIX.json`` and ``P
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from hme.envs.fetch_scene import BLOCK_HALF_SIZE
 from hme.envs.vector import FetchManipulateVectorEnv
@@ -37,7 +35,17 @@ from hme.fetch.starts import PAIR_HELD, STACK_HELD, StartSampler, StartsConfig
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.semantics.layout import configurations_from_positions
-from probe_grasp import horizon, loaded_copy, metrics_row, perceived_on_table_z, reseed_policy
+from probe_grasp import (
+    horizon,
+    loaded_copy,
+    metrics_row,
+    perceived_on_table_z,
+    probe_parser,
+    reseed_policy,
+    run_identity,
+    table_header,
+    write_report,
+)
 
 BUILDS = {"stack_held": ("S3", STACK_HELD), "pair_held": ("P3", PAIR_HELD)}
 """Each start type with a block held over others: the class one release builds from it, and its id."""
@@ -109,9 +117,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         on_table_z = perceived_on_table_z(run)
         row = metrics_row(rows, run.epoch)
         info: dict[str, Any] = {
-            "run_dir": str(run_dir),
-            "checkpoint_epoch": run.epoch,
-            "env_steps": int(float(row["env_steps"])) if row else None,
+            **run_identity(run_dir, run.epoch, row),
             "steps": steps,
             "steps_from": steps_from,
         }
@@ -174,9 +180,10 @@ def markdown(report: dict[str, Any]) -> str:
             f"Checkpoint epoch {run['checkpoint_epoch']} ({run['env_steps']} env steps), {run['steps']} "
             f"steps per rollout ({run['steps_from']}).",
             "",
-            "| policy | start -> goal | rollouts | fallbacks | end goal | ever goal | end class | still held "
-            "|",
-            "|---|---|---:|---:|---:|---:|---:|---:|",
+            *table_header(
+                ["policy", "start -> goal"],
+                ["rollouts", "fallbacks", "end goal", "ever goal", "end class", "still held"],
+            ),
         ]
         for key, n in run["results"].items():
             policy, cell = key.split("/", 1)
@@ -189,30 +196,19 @@ def markdown(report: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dirs", nargs="+", type=Path, help="3-block run directories (read only)")
+    """Probe every 3-block run given; write the JSON and the Markdown tables."""
+    parser = probe_parser(__doc__, "building_probe")
     parser.add_argument("--rollouts", type=int, default=96, help="worlds per start type and policy")
-    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--under", action="store_true", help="stack_held starts with the stack right below the held block"
     )
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/fetch_lifting/building_probe"))
     args = parser.parse_args(argv)
     if args.rollouts < 1:
         parser.error(f"--rollouts must be at least 1, got {args.rollouts}")
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout
-    report = {
-        "command": " ".join(["python", "benchmarks/probe_building.py", *(argv or sys.argv[1:])]),
-        "commit": commit.strip(),
-        "seed": args.seed,
-        "rollouts": args.rollouts,
-        "under": args.under,
-        "runs": [probe_run(run_dir, args) for run_dir in args.run_dirs],
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(report, indent=1) + "\n")
-    args.out.with_suffix(".md").write_text(markdown(report))
-    print(f"wrote {args.out.with_suffix('.md')}")
+    torch.set_num_threads(1)
+    runs = [probe_run(run_dir, args) for run_dir in args.run_dirs]
+    fields = {"seed": args.seed, "rollouts": args.rollouts, "under": args.under}
+    write_report("probe_building.py", argv, fields, runs, args.out, markdown)
     return 0
 
 
