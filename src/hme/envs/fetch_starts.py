@@ -185,11 +185,7 @@ def _centre_under_grip(
     others[np.arange(rows.size), blocks] = False
     if others.any():
         raise ValueError(f"worlds {rows[others.any(axis=1)].tolist()} have another block {where}")
-    qpos = ids.block_qpos[blocks]
-    world.qpos[rows[:, None], qpos[:, :2]] = world.site_xpos[rows, ids.grip_site][:, :2]
-    world.qpos[rows, qpos[:, 2]] = BLOCK_REST_Z
-    world.qpos[rows[:, None], qpos[:, 3:]] = np.array([1.0, 0.0, 0.0, 0.0])
-    world.qvel[rows[:, None], ids.block_dof[blocks]] = 0.0
+    move_under_grip(world, ids, rows, blocks)
 
 
 def _offsets_from_grip_xy(world: WorldArrays, ids: SceneIds, rows: np.ndarray) -> np.ndarray:
