@@ -22,7 +22,7 @@ from hme.config.run import ConfigError
 from hme.envs.fetch_core import ACTION_SCALE
 from hme.envs.fetch_manipulate import FetchManipulateEnv
 from hme.envs.fetch_scene import BLOCK_REST_Z
-from hme.envs.fetch_starts import PAIR_SPACING
+from hme.envs.fetch_starts import PAIR_SPACING, STACK_SPACING
 from hme.envs.scripted import BESIDE_GAP, run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import (
@@ -241,9 +241,11 @@ def test_pair_held_starts_take_a_base_with_room_and_start_held_where_none_has() 
     assert sampler.metrics()["starts/crowded"] == 20 and sampler.metrics()["starts/pair_held"] == 20
 
 
-@pytest.mark.parametrize("n_blocks", [3, 5])
-def test_a_stack_under_the_held_block_takes_it_when_the_fingers_open(n_blocks: int) -> None:
-    config = StartsConfig(stack_held=1.0, stack_held_under=1.0, stack_of_two=0.0)
+@pytest.mark.parametrize(("n_blocks", "gap"), [(3, None), (5, None), (3, 0.02), (5, 0.04)])
+def test_a_stack_under_the_held_block_takes_it_when_the_fingers_open(
+    n_blocks: int, gap: float | None
+) -> None:
+    config = StartsConfig(stack_held=1.0, stack_held_under=1.0, stack_of_two=0.0, stack_held_under_gap=gap)
     env, draw, obs, sampler = _arranged(n_blocks, 24, config, seed=5)
     under = draw.kinds == STACK_HELD
     assert (draw.under_grip == under).all() and under.sum() + sampler.metrics()["starts/crowded"] == 24
@@ -254,9 +256,13 @@ def test_a_stack_under_the_held_block_takes_it_when_the_fingers_open(n_blocks: i
     first = obs["observation"]
     base = block_positions(first, n_blocks)[rows, orders[:, 0]]
     assert np.abs(base[:, :2] - first[rows, :2]).max() < 1e-6  # right below the grip site
-    if n_blocks == 3:  # held 5.97 cm above the top block: perceived as the stack of three already
+    positions = block_positions(first, n_blocks)
+    rise = positions[rows, held, 2] - positions[rows, orders[:, 1], 2]
+    assert np.abs(rise - (0.0597 if gap is None else STACK_SPACING + gap)).max() < 5e-4
+    assert np.abs(positions[rows, held, :2] - base[:, :2]).max() < 1e-3
+    if n_blocks == 3:  # 5.97 cm above the top block: perceived as the stack of three already; a gap: not
         at_start = classify_codes(pack_configurations(obs["achieved_goal"][rows], check=False), 3)
-        assert (at_start == CLASS_NAMES.index("S3")).all()
+        assert ((at_start == CLASS_NAMES.index("S3")) == (gap is None)).all()
     assert _deepest_penetration(env) > -1e-3
     obs = _held_through_closed_steps(env, rows, held)
     assert _deepest_penetration(env) > -1e-3
@@ -283,6 +289,9 @@ def test_the_share_of_stacks_under_the_held_block_follows_stack_held_under() -> 
     assert abs(draw.under_grip[with_held].mean() - 0.4) < 0.05  # +-4 sd of 2000 draws
     plain = StartSampler(StartsConfig(stack_held=0.5, held=0.2), 3, np.random.default_rng(6))
     assert (plain.draw(np.ones((4000, 3), dtype=bool)).kinds == draw.kinds).all()  # no number drawn
+    gapped = StartsConfig(stack_held=0.5, stack_held_under=0.4, held=0.2, stack_held_under_gap=0.03)
+    again = StartSampler(gapped, 3, np.random.default_rng(6)).draw(np.ones((4000, 3), dtype=bool))
+    assert (again.kinds == draw.kinds).all() and (again.under_grip == draw.under_grip).all()
 
 
 def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
@@ -475,6 +484,12 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
         (["trainer.starts.pair_held=0.3"], r"pair_held=0\.3 needs n_blocks >= 3 .*got n_blocks=2"),
         (["trainer.starts.stack_held=1.2"], r"stack_held"),
         (["trainer.starts.goals_from=held"], r"goals_from"),
+        (
+            ["trainer.starts.stack_held_under_gap=0.02"],
+            r"stack_held_under_gap=0\.02 sets the gap of starts that are never drawn: "
+            r"starts\.stack_held=0\.0",
+        ),
+        (["trainer.starts.stack_held_under_gap=0.06"], r"stack_held_under_gap"),
         (["trainer.starts.grasp_heights=[0.0,0.12]"], r"grasp height 0\.12 m is outside \[0, 0\.1\]"),
         (["trainer.starts.grasp_heights=[-0.01]"], r"grasp height -0\.01 m is outside"),
         (["trainer.starts.grasp_heights=[]"], r"grasp_heights"),

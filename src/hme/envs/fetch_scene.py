@@ -66,6 +66,9 @@ LOWERING_STEPS = 20
 GRASP_HEIGHT_LIMIT = 0.1
 """Highest grip site above a resting block's centre that a grasp start may put the open fingers at (the
 initial pose is 0.11 m above it)."""
+GRIP_HEIGHT_LIMIT = 0.15
+"""Highest grip site above a resting block's centre that any start may move the gripper to (a block held
+over a stack of two with a gap under it)."""
 
 UNLIMITED_JOINTS = (
     "robot0:torso_lift_joint",
@@ -344,11 +347,17 @@ def _lowered(n_blocks: int, height: float) -> np.ndarray:
     return state
 
 
-def lowered_state(n_blocks: int, height: float) -> np.ndarray:
-    """The robot of a grasp start with the grip site ``height`` m above a resting block's centre (0: at
-    it, the fingers around the block), fingers open, as an integration state; computed once per process,
-    block count and height."""
-    return _lowered(check_n_blocks(n_blocks), check_grasp_height(height))
+def grip_state(n_blocks: int, height: float) -> np.ndarray:
+    """The robot with its grip site moved straight from the initial pose to ``height`` m above a resting
+    block's centre (0: at it, the open fingers around a block there; above the initial pose too, up to
+    :data:`GRIP_HEIGHT_LIMIT`), fingers open, as an integration state; computed once per process, block
+    count and height."""
+    if not 0.0 <= height <= GRIP_HEIGHT_LIMIT:
+        raise ValueError(
+            f"grip height {height} m is outside [0, {GRIP_HEIGHT_LIMIT}] (the grip site's height above a "
+            "resting block's centre)"
+        )
+    return _lowered(check_n_blocks(n_blocks), float(height))
 
 
 def compile_scene(n_blocks: int) -> CompiledScene:

@@ -18,13 +18,18 @@ keeps them:
   fingers as reset (closed: a grasp is then one opening, a descent of about 11 cm and a closing). No other
   block may lie within ``MIN_BLOCK_SPACING`` of that spot (:func:`blocks_under_grip`), which the caller
   checks;
-* **grasp**: the robot is one of the scene's lowered states (:func:`hme.envs.fetch_scene.lowered_state`:
+* **grasp**: the robot is one of the scene's lowered states (:func:`hme.envs.fetch_scene.grip_state`:
   the gripper lowered straight down from its initial pose until the grip site is at a resting block's
   centre height, or a given height above it, fingers fully open) and the block rests flat on the table
   centred under the grip site, at rest: at height 0 it is between the fingers and closing them grasps it.
   No other block may lie in the open fingers' footprint (:func:`blocks_in_open_fingers`), which the caller
   checks; the environment swaps the robot's state in
   (:meth:`hme.envs.vector.FetchManipulateVectorEnv.arrange_starts`).
+
+* **held over a stack**: a stack of two built right below the held block (its base moved under the grip
+  site first, :func:`move_under_grip`); with the robot as reset the held block hangs about 1 cm above the
+  stack's top, and a given gap puts the gripper at :func:`grip_height_over_stack` instead (the robot of
+  :func:`hme.envs.fetch_scene.grip_state`, swapped in before the block is held).
 
 A stack of three or more blocks reaches the height of the fingers, so its base should be away from the
 gripper (:func:`stack_base_clear`); taking it is the caller's choice.
@@ -53,6 +58,12 @@ OPEN_FINGERS_FOOTPRINT = np.array([0.066, 0.092])
 """Half-extents (m, world x and y) of the region around the grip site where a resting block's centre
 puts it in contact with the fully open, lowered fingers: each finger pad spans 3.85 cm either side of the
 grip site in x and 5.1-6.5 cm from it in y, plus a block's half side and 2 mm."""
+
+
+def grip_height_over_stack(gap: float) -> float:
+    """The grip site's height (m) above a resting block's centre at which a held block's bottom is ``gap``
+    m above the top of a stack of two (a held block's centre is at the grip site)."""
+    return STACK_SPACING + 2.0 * BLOCK_HALF_SIZE + gap
 
 
 def _one_block_per_world(
@@ -232,6 +243,7 @@ __all__ = [
     "STACK_SPACING",
     "blocks_in_open_fingers",
     "blocks_under_grip",
+    "grip_height_over_stack",
     "hold_blocks",
     "move_under_grip",
     "pair_blocks",

@@ -27,7 +27,7 @@ from gymnasium.vector.utils import batch_space
 from hme.envs import fetch_core as core
 from hme.envs import fetch_starts
 from hme.envs.fetch_manipulate import ObsDict, action_space, observation_space
-from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene, lowered_state
+from hme.envs.fetch_scene import N_SUBSTEPS, compile_scene, grip_state
 from hme.envs.render import OffscreenRenderer, check_render_mode, viewer_camera
 from hme.envs.seeding import per_env_seeds
 from hme.semantics.layout import ON_TABLE_Z, Layout, check_n_blocks, check_on_table_z, layout
@@ -229,6 +229,7 @@ class FetchManipulateVectorEnv(VectorEnv):
         pairs: np.ndarray | None = None,
         pair_sides: np.ndarray | None = None,
         under_rows: np.ndarray | None = None,
+        under_gap: float | None = None,
     ) -> ObsDict:
         """Turn just-reset worlds into non-coplanar starts (:mod:`hme.envs.fetch_starts`): world
         ``held_rows[i]`` holds block ``held_blocks[i]`` in its closed gripper, world ``stack_rows[i]`` stacks
@@ -238,7 +239,9 @@ class FetchManipulateVectorEnv(VectorEnv):
         above the block's centre; None: all at 0), world ``pair_rows[i]`` has block ``pairs[i, 1]`` beside
         block ``pairs[i, 0]`` on the side ``pair_sides[i]`` (:meth:`pair_sides`), and the stacks of the worlds
         of ``stack_rows`` also in ``under_rows`` are built right below the grip site (their base moved there
-        first); returns the observation."""
+        first; with ``under_gap`` the gripper is first moved so that the held block's bottom is that many m
+        above the stack's top, :func:`hme.envs.fetch_starts.grip_height_over_stack`); returns the
+        observation."""
         held_rows = np.asarray(held_rows, dtype=np.int64)
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
         below_rows, below_blocks = self._rows_with_blocks(below_rows, below_blocks, "below")
@@ -248,6 +251,10 @@ class FetchManipulateVectorEnv(VectorEnv):
             if under.sum() != np.unique(np.asarray(under_rows)).size:
                 raise ValueError(f"under_rows {np.asarray(under_rows).tolist()} must be stack rows")
             bases = np.asarray(stack_orders, dtype=np.int64)[under, 0]
+            if under_gap is not None:
+                over = np.sort(stack_rows[under])
+                height = fetch_starts.grip_height_over_stack(under_gap)
+                self._move_gripper(over, np.full(over.size, height))
             fetch_starts.move_under_grip(self._world, self._ids, stack_rows[under], bases)
         if held_rows.size:
             fetch_starts.hold_blocks(self._world, self._ids, held_rows, held_blocks)
@@ -269,7 +276,7 @@ class FetchManipulateVectorEnv(VectorEnv):
                     f"grasp_heights {heights.tolist()} must give one height per grasp row "
                     f"{grasp_rows.tolist()}"
                 )
-            self._lower_gripper(grasp_rows, heights)
+            self._move_gripper(grasp_rows, heights)
             fetch_starts.place_between_fingers(self._world, self._ids, grasp_rows, grasp_blocks)
         # sorted, as mujoco.batch wants
         rows = np.unique(np.concatenate([held_rows, stack_rows, below_rows, grasp_rows, pair_rows]))
@@ -318,16 +325,17 @@ class FetchManipulateVectorEnv(VectorEnv):
             blocks = np.zeros(0, dtype=np.int64)
         return rows, np.asarray(blocks, dtype=np.int64)
 
-    def _lower_gripper(self, rows: np.ndarray, heights: np.ndarray) -> None:
-        """Give worlds ``rows`` (sorted) the scene's robot lowered to ``heights`` (one per row) above a
-        resting block's centre, keeping their blocks' poses."""
+    def _move_gripper(self, rows: np.ndarray, heights: np.ndarray) -> None:
+        """Give worlds ``rows`` (sorted) the scene's robot with its grip site at ``heights`` (one per row)
+        above a resting block's centre (:func:`hme.envs.fetch_scene.grip_state`), keeping their blocks'
+        poses."""
         block_qpos = self._ids.block_qpos.reshape(-1)
         kept = self._world.qpos[rows[:, None], block_qpos[None]].copy()
         for height in np.unique(heights):  # a few configured heights, each state computed once
-            self.batch.state[rows[heights == height]] = lowered_state(self.n_blocks, float(height))
+            self.batch.state[rows[heights == height]] = grip_state(self.n_blocks, float(height))
         self._world.qpos[rows[:, None], block_qpos[None]] = kept
         self._world.qvel[rows[:, None], self._ids.block_dof.reshape(-1)[None]] = 0.0
-        self.batch.forward(rows)  # the grip site where the lowered robot puts it
+        self.batch.forward(rows)  # the grip site where the moved robot puts it
 
     def _mask(self, mask: object, name: str) -> np.ndarray:
         if mask is None:

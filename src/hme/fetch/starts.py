@@ -33,7 +33,9 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   instead (its base moved under the grip site, the held block 1 cm above its top): opening the fingers
   puts it on the stack. The held block's centre is then 5.97 cm above the top block's, inside ``above``'s
   3–6 cm, so the start is already perceived as the taller stack (where another block lies under the grip
-  site, the world starts as a held one, ``starts/crowded``);
+  site, the world starts as a held one, ``starts/crowded``). ``stack_held_under_gap`` raises the gripper
+  of those starts so that the held block's bottom is that gap above the stack's top: from 1 cm on the
+  start is not the taller stack yet, and opening the fingers drops the block onto it;
 * ``pair_held``: probability that it starts with two blocks side by side on the table (a pyramid's base:
   5.5 cm apart along x, close) and one more block (uniform among the rest) held in the closed gripper, so
   that a pyramid is a carry and a release onto both. Needs three blocks or more; the base is drawn among
@@ -56,11 +58,15 @@ from typing import TYPE_CHECKING, Any, Literal, TypedDict
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from hme.envs.fetch_scene import GRASP_HEIGHT_LIMIT, check_grasp_height
+from hme.envs.fetch_scene import GRASP_HEIGHT_LIMIT, GRIP_HEIGHT_LIMIT, check_grasp_height
+from hme.envs.fetch_starts import grip_height_over_stack
 
 if TYPE_CHECKING:
     from hme.envs.fetch_manipulate import ObsDict
     from hme.envs.vector import FetchManipulateVectorEnv
+
+UNDER_GAP_LIMIT = round(GRIP_HEIGHT_LIMIT - grip_height_over_stack(0.0), 6)
+"""Largest gap under a held block over a stack (the gripper as high as a start may put it)."""
 
 COPLANAR, HELD, STACK, BELOW, GRASP, STACK_HELD, PAIR_HELD = 0, 1, 2, 3, 4, 5, 6
 START_NAMES: dict[int, str] = {
@@ -114,6 +120,14 @@ class StartsConfig(BaseModel):
         description="Share of stack_held starts whose stack (two high) stands right below the held block "
         "(opening the fingers puts it on the stack; the start is already perceived as the taller stack).",
     )
+    stack_held_under_gap: float | None = Field(
+        None,
+        ge=0.0,
+        le=UNDER_GAP_LIMIT,
+        description="Gap (m) between the held block's bottom and the stack's top in the starts of "
+        "stack_held_under, the gripper raised to make it (None: as the initial pose leaves it, about 1 cm, "
+        "perceived as the taller stack; from 0.01 on it is not).",
+    )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,
@@ -147,6 +161,12 @@ class StartsConfig(BaseModel):
             raise ValueError(
                 f"{names} = {values} = {total} exceeds 1 (the start types exclude each other; coplanar "
                 "takes the rest)"
+            )
+        if self.stack_held_under_gap is not None and self.stack_held_under * self.stack_held == 0.0:
+            raise ValueError(
+                f"starts.stack_held_under_gap={self.stack_held_under_gap} sets the gap of starts that are "
+                f"never drawn: starts.stack_held={self.stack_held}, starts.stack_held_under="
+                f"{self.stack_held_under} (both must be above 0)"
             )
         return self
 
@@ -367,6 +387,7 @@ class StartSampler:
             pairs=draw.pairs[paired],
             pair_sides=draw.pair_sides[paired],
             under_rows=rows[draw.under_grip],
+            under_gap=self.config.stack_held_under_gap,
         )
         return draw, obs
 
