@@ -7,7 +7,9 @@ one goal per rollout directly, without the planner, for the run's evaluation hor
 
 * **stack_held** starts (``trainer.starts.stack_held``: a stack of two, the third block in the closed
   gripper), towards the stack of three with the held block on top; with ``--under``, their stack stands
-  right below the held block (``trainer.starts.stack_held_under``: one opening from the stack of three);
+  right below the held block (``trainer.starts.stack_held_under``: one opening from the stack of three),
+  and with ``--under-gap GAP`` the held block's bottom is ``GAP`` m above the stack's top
+  (``trainer.starts.stack_held_under_gap``: not yet the stack of three);
 * **pair_held** starts (``trainer.starts.pair_held``: two blocks side by side, the third one held), towards
   the pyramid with the held block on both;
 * **coplanar** starts (the evaluation's), towards the same goals.
@@ -54,14 +56,25 @@ STARTS = ("stack_held", "pair_held", "coplanar")
 
 
 def held_over_goals(
-    env: FetchManipulateVectorEnv, start: str, seed: int, on_table_z: float, under: bool = False
+    env: FetchManipulateVectorEnv,
+    start: str,
+    seed: int,
+    on_table_z: float,
+    under: bool = False,
+    under_gap: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Reset ``env`` and arrange ``start`` starts; returns (K,) whether each world got one (not a held
-    fallback), (K, D) its goal (its blocks with the held one put on top) and (K,) the held block."""
+    """Reset ``env`` and arrange ``start`` starts (stack_held ones right over their stack with ``under``,
+    ``under_gap`` m above it if given); returns (K,) whether each world got one (not a held fallback), (K, D)
+    its goal (its blocks with the held one put on top) and (K,) the held block."""
     k, n_blocks = env.num_envs, env.n_blocks
     env.reset(seed=seed)
-    shares = {start: 1.0, "stack_held_under": 1.0 if under and start == "stack_held" else 0.0}
-    sampler = StartSampler(StartsConfig(**shares), n_blocks, np.random.default_rng(seed))
+    over = under and start == "stack_held"
+    config = StartsConfig(
+        **{start: 1.0},
+        stack_held_under=1.0 if over else 0.0,
+        stack_held_under_gap=under_gap if over else None,
+    )
+    sampler = StartSampler(config, n_blocks, np.random.default_rng(seed))
     draw, obs = sampler.start(env, np.arange(k))
     placed = draw.kinds == BUILDS[start][1]
     positions = block_positions(obs["observation"], n_blocks).astype(np.float64)
@@ -129,7 +142,9 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                 for start, (class_name, _) in BUILDS.items():
                     for from_start in (start, "coplanar"):
                         began = time.perf_counter()
-                        placed, goals, held = held_over_goals(env, start, args.seed, on_table_z, args.under)
+                        placed, goals, held = held_over_goals(
+                            env, start, args.seed, on_table_z, args.under, args.under_gap
+                        )
                         if from_start == "coplanar":
                             obs, _ = env.reset(seed=args.seed + 1, options={"goals": goals})
                             held = np.full_like(held, -1)
@@ -167,7 +182,12 @@ def markdown(report: dict[str, Any]) -> str:
         "starts. end goal: last configuration = goal; ever: at some step after the start; end class: the "
         "last configuration is in the class; still held: the start's held block in the grip at the end."
         + (
-            " stack_held starts here have their stack right below the held block (--under)."
+            " stack_held starts here have their stack right below the held block (--under)"
+            + (
+                f", the held block's bottom {report['under_gap']} m above the stack's top (--under-gap)."
+                if report.get("under_gap") is not None
+                else "."
+            )
             if report["under"]
             else ""
         ),
@@ -202,12 +222,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--under", action="store_true", help="stack_held starts with the stack right below the held block"
     )
+    parser.add_argument(
+        "--under-gap",
+        type=float,
+        default=None,
+        help="with --under: the gap (m) between the held block's bottom and the stack's top "
+        "(trainer.starts.stack_held_under_gap; default: as the initial pose leaves it)",
+    )
     args = parser.parse_args(argv)
     if args.rollouts < 1:
         parser.error(f"--rollouts must be at least 1, got {args.rollouts}")
+    if args.under_gap is not None and not args.under:
+        parser.error(f"--under-gap {args.under_gap} needs --under (it sets the gap of those starts)")
     torch.set_num_threads(1)
     runs = [probe_run(run_dir, args) for run_dir in args.run_dirs]
-    fields = {"seed": args.seed, "rollouts": args.rollouts, "under": args.under}
+    fields = {"seed": args.seed, "rollouts": args.rollouts, "under": args.under, "under_gap": args.under_gap}
     write_report("probe_building.py", argv, fields, runs, args.out, markdown)
     return 0
 

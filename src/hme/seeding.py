@@ -39,6 +39,8 @@ class FetchStream(IntEnum):
     """Social decisions (query draws), baseline goal sources (ACL-LP, ACL-VDS, Go-Explore) and
     exploration. Runs recorded before this stream existed drew these from stream 5, shared with the
     probe."""
+    RANDOM_STEPS = 11
+    """Which training steps act uniformly at random and their actions (``trainer.random_eps``)."""
 
 
 @unique

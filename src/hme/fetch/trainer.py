@@ -136,6 +136,14 @@ class FetchTrainerConfig(BaseModel):
         "send a social episode that starts at its frontier goal straight to the beyond goal (departure from "
         "the paper, docs/gangstr.md); False: uniform over all known goals, every frontier pursued (paper).",
     )
+    random_eps: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Probability that a training step's action is drawn uniformly from [-1, 1]^4 instead of "
+        "by the policy, per world and step (HER's random_eps, 0.3 with DDPG in Andrychowicz et al. 2017; "
+        "departure from the paper, docs/gangstr.md). 0 (paper): the policy's own noise only.",
+    )
     warmup_episodes: int = Field(
         10_000,
         ge=0,
@@ -346,6 +354,9 @@ class FetchTrainer:
         self.collect_rng = stream_rng(config.seed, FetchStream.COLLECT)
         self.her_rng = stream_rng(config.seed, FetchStream.HER)
         self.action_rng = stream_rng(config.seed, FetchStream.RANDOM_ACTIONS)
+        self.random_steps_rng = (
+            stream_rng(config.seed, FetchStream.RANDOM_STEPS) if s.random_eps > 0.0 else None
+        )
         self.queries = QueryProbability(s.queries)
         self.agent, self.competence, ensemble = build_agent(config, context.device)
         self._build_replica = partial(build_replica, config)
@@ -437,6 +448,23 @@ class FetchTrainer:
     def _random_act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
         return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)
 
+    def _with_random_steps(self, act: ActFn) -> ActFn:
+        """``act`` with each world's action replaced, with probability ``random_eps``, by a uniform one
+        (``act`` itself when random_eps is 0). Every call draws one uniform and one action per world, so
+        the stream's position depends only on the steps taken."""
+        rng, eps = self.random_steps_rng, self.settings.random_eps
+        if rng is None:
+            return act
+
+        def acting(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
+            actions = act(obs, achieved, goal)
+            chosen = rng.random(actions.shape[0]) < eps
+            uniform = rng.uniform(-1.0, 1.0, size=actions.shape).astype(actions.dtype)
+            result: np.ndarray = np.where(chosen[:, None], uniform, actions)
+            return result
+
+        return acting
+
     # ---------------------------------------------------------------------------------- training
     def store(
         self,
@@ -516,7 +544,7 @@ class FetchTrainer:
         """The cycle's rollouts in every world (:class:`~hme.fetch.cycles.CycleSteps`)."""
         return self.runner.collect(
             self.settings.rollouts_per_world,
-            act,
+            self._with_random_steps(act),
             self.memory,
             self.graph,
             self.collect_rng,
@@ -707,7 +735,8 @@ class FetchTrainer:
             "worlds": self.runner.state_dict(),
             "rngs": {
                 name: getattr(self, name).bit_generator.state
-                for name in ("collect_rng", "her_rng", "action_rng")
+                for name in ("collect_rng", "her_rng", "action_rng", "random_steps_rng")
+                if getattr(self, name) is not None
             },
             "counters": dict(self.counters),
             "social": self.social.state_dict(),
@@ -728,6 +757,12 @@ class FetchTrainer:
         self.memory.load_state_dict(state["memory"])
         self.graph.load_state_dict(state["graph"])
         self.runner.load_state_dict(state["worlds"])
+        if (self.random_steps_rng is None) == ("random_steps_rng" in state["rngs"]):
+            raise ValueError(
+                f"the checkpoint was trained with{'' if 'random_steps_rng' in state['rngs'] else 'out'} "
+                f"random steps, but trainer.random_eps={self.settings.random_eps}: resume it with the "
+                "random_eps it was trained with"
+            )
         for name, rng_state in state["rngs"].items():
             if name != "eval_rng":  # older checkpoints kept an evaluation stream, now unused
                 getattr(self, name).bit_generator.state = rng_state
