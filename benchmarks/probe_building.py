@@ -17,7 +17,10 @@ one goal per rollout directly, without the planner, for the run's evaluation hor
 A goal is the configuration of the start's blocks with the held block put on the stack (on the pair), so
 from its start it is one carry and a release away. Worlds whose start fell back to a held one (no room for
 the stack or the pair) are left out and counted. With the deterministic policy (tanh of the mean, as
-evaluation) and the stochastic one (as training). Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
+evaluation) and the stochastic one (as training). With ``--trace``, the rollouts from the held-over starts
+are also followed step by step: the share of worlds whose gripper command opens (> 0), the share still
+holding the block, and the held block's median offset from where the goal puts it (height and horizontal
+distance). Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ from probe_grasp import (
 BUILDS = {"stack_held": ("S3", STACK_HELD), "pair_held": ("P3", PAIR_HELD)}
 """Each start type with a block held over others: the class one release builds from it, and its id."""
 POLICIES = ("deterministic", "stochastic")
+TRACE_STEPS = (0, 1, 2, 3, 5, 8, 12, 20)
+"""Steps shown by ``--trace`` (and the last one)."""
 STARTS = ("stack_held", "pair_held", "coplanar")
 
 
@@ -62,10 +67,11 @@ def held_over_goals(
     on_table_z: float,
     under: bool = False,
     under_gap: float | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Reset ``env`` and arrange ``start`` starts (stack_held ones right over their stack with ``under``,
     ``under_gap`` m above it if given); returns (K,) whether each world got one (not a held fallback), (K, D)
-    its goal (its blocks with the held one put on top) and (K,) the held block."""
+    its goal (its blocks with the held one put on top), (K,) the held block and (K, 3) where the goal puts
+    the held block's centre."""
     k, n_blocks = env.num_envs, env.n_blocks
     env.reset(seed=seed)
     over = under and start == "stack_held"
@@ -86,18 +92,47 @@ def held_over_goals(
         under = positions[rows[:, None], np.maximum(draw.pairs, 0)].mean(axis=1)
     target = positions.copy()
     target[rows, draw.held_blocks] = under + np.array([0.0, 0.0, 2.0 * BLOCK_HALF_SIZE])
-    return placed, configurations_from_positions(target, on_table_z), draw.held_blocks
+    goals = configurations_from_positions(target, on_table_z)
+    return placed, goals, draw.held_blocks, target[rows, draw.held_blocks]
 
 
 def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], steps: int) -> dict[str, Any]:
-    """``steps`` steps of ``act`` from ``obs``; returns (K, T+1, D) configurations and (K, T+1, O)
-    observations."""
-    configs, observations = [obs["achieved_goal"]], [obs["observation"]]
+    """``steps`` steps of ``act`` from ``obs``; returns (K, T+1, D) configurations, (K, T+1, O) observations
+    and (K, T, 4) actions."""
+    configs, observations, actions = [obs["achieved_goal"]], [obs["observation"]], []
     for _ in range(steps):
-        obs, *_ = env.step(act(obs["observation"], obs["achieved_goal"], obs["desired_goal"]))
+        actions.append(act(obs["observation"], obs["achieved_goal"], obs["desired_goal"]))
+        obs, *_ = env.step(actions[-1])
         configs.append(obs["achieved_goal"])
         observations.append(obs["observation"])
-    return {"configs": np.stack(configs, axis=1), "observations": np.stack(observations, axis=1)}
+    return {
+        "configs": np.stack(configs, axis=1),
+        "observations": np.stack(observations, axis=1),
+        "actions": np.stack(actions, axis=1),
+    }
+
+
+def trace(
+    trajectory: dict[str, Any], held: np.ndarray, target: np.ndarray, n_blocks: int
+) -> list[dict[str, float]]:
+    """Per shown step t (:data:`TRACE_STEPS` and the last): the share of worlds whose gripper command at t
+    opens, the share holding their block before it, and the held block's median height above and
+    horizontal distance from ``target`` (cm) before it."""
+    observations, actions = trajectory["observations"], trajectory["actions"]
+    rows = np.arange(observations.shape[0])
+    out = []
+    for t in sorted({*(t for t in TRACE_STEPS if t < actions.shape[1]), actions.shape[1] - 1}):
+        block = block_positions(observations[:, t], n_blocks)[rows, held]
+        out.append(
+            {
+                "step": t,
+                "opening": float((actions[:, t, 3] > 0).mean()),
+                "held": float(held_blocks(observations[:, t], n_blocks)[rows, held].mean()),
+                "height_cm": float(np.median(block[:, 2] - target[:, 2]) * 100),
+                "distance_cm": float(np.median(np.linalg.norm(block[:, :2] - target[:, :2], axis=1)) * 100),
+            }
+        )
+    return out
 
 
 def summarise(
@@ -142,7 +177,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                 for start, (class_name, _) in BUILDS.items():
                     for from_start in (start, "coplanar"):
                         began = time.perf_counter()
-                        placed, goals, held = held_over_goals(
+                        placed, goals, held, target = held_over_goals(
                             env, start, args.seed, on_table_z, args.under, args.under_gap
                         )
                         if from_start == "coplanar":
@@ -155,6 +190,8 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                         keep = {name: value[placed] for name, value in trajectory.items()}
                         numbers = summarise(keep, goals[placed], held[placed], class_name, 3)
                         numbers["fallbacks"] = int((~placed).sum())
+                        if args.trace and from_start != "coplanar":
+                            numbers["trace"] = trace(keep, held[placed], target[placed], 3)
                         key = f"{policy}/{from_start}->{class_name}"
                         results[key] = numbers
                         print(
@@ -212,6 +249,22 @@ def markdown(report: dict[str, Any]) -> str:
                 f"{n['ever_goal']:.3f} | {n['end_class']:.3f} | {n['still_held']:.3f} |"
             )
         lines.append("")
+        for key, n in run["results"].items():
+            if "trace" not in n:
+                continue
+            lines += [
+                f"Trace, {key}: at each step, the share of worlds whose gripper command opens, the share "
+                "holding the block, the held block's median height above and distance from where the goal "
+                "puts it (cm).",
+                "",
+                *table_header(["step"], ["opening", "held", "height", "distance"]),
+                *(
+                    f"| {r['step']} | {r['opening']:.2f} | {r['held']:.2f} | {r['height_cm']:.1f} | "
+                    f"{r['distance_cm']:.1f} |"
+                    for r in n["trace"]
+                ),
+                "",
+            ]
     return "\n".join(lines)
 
 
@@ -228,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="with --under: the gap (m) between the held block's bottom and the stack's top "
         "(trainer.starts.stack_held_under_gap; default: as the initial pose leaves it)",
+    )
+    parser.add_argument(
+        "--trace", action="store_true", help="follow the rollouts from held-over starts step by step"
     )
     args = parser.parse_args(argv)
     if args.rollouts < 1:
