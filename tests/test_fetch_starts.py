@@ -21,7 +21,7 @@ from hme.config.presets import resolve
 from hme.config.run import ConfigError
 from hme.envs.fetch_core import ACTION_SCALE
 from hme.envs.fetch_manipulate import FetchManipulateEnv
-from hme.envs.fetch_scene import BLOCK_REST_Z
+from hme.envs.fetch_scene import BLOCK_REST_Z, GRIP_HEIGHT_LIMIT, grip_state
 from hme.envs.fetch_starts import PAIR_SPACING, STACK_SPACING
 from hme.envs.scripted import BESIDE_GAP, run_scripted_episode, stack_moves
 from hme.envs.vector import FetchManipulateVectorEnv
@@ -708,3 +708,10 @@ def test_a_start_state_saved_before_below_starts_existed_still_loads() -> None:
         "starts/stack": 0,
         "starts/lowered": 0,
     }
+
+
+def test_a_grip_height_beyond_the_reach_of_a_start_is_refused_naming_it() -> None:
+    for height in (-0.01, GRIP_HEIGHT_LIMIT + 0.01):
+        expected = rf"grip height {height} m is outside \[0, {GRIP_HEIGHT_LIMIT}\]"
+        with pytest.raises(ValueError, match=expected):
+            grip_state(3, height)
