@@ -21,36 +21,53 @@ PRESETS = ("individual", "maze-four-rooms-p10")  # one of each trainer kind
 SCALES = ("tiny", "small")  # 2 and 3 blocks: some options need three
 
 
-def documented_overrides() -> list[tuple[str, str]]:
-    """(where, ``key=value``) for every ``--set`` written in the documents."""
+def documented_commands() -> list[tuple[str, str, list[str]]]:
+    """(where, ``key=value``, every ``key=value`` of its command) for every ``--set`` written in the
+    documents; a command runs on over lines that end with a backslash."""
     found = []
     for path in DOCUMENTS:
+        command: list[tuple[str, str]] = []
+        continued = False
         for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if not continued:
+                found += [(where, override, [o for _, o in command]) for where, override in command]
+                command = []
+            continued = line.rstrip().endswith("\\")
             if line.startswith("$ "):  # a documented session: its exact output is checked below
                 continue
             for key, value in SET_OPTION.findall(line):
                 if key == "key.sub":  # the syntax itself
                     continue
                 value = "2" if PLACEHOLDER.match(value) else value.rstrip(".:")
-                found.append((f"{path.relative_to(ROOT)}:{number}", f"{key}={value}"))
+                command.append((f"{path.relative_to(ROOT)}:{number}", f"{key}={value}"))
+        found += [(where, override, [o for _, o in command]) for where, override in command]
     return found
 
 
 def test_the_documents_hold_set_examples() -> None:
-    assert len(documented_overrides()) >= 30
+    assert len(documented_commands()) >= 30
 
 
-@pytest.mark.parametrize(("where", "override"), documented_overrides())
-def test_every_documented_set_parses(where: str, override: str) -> None:
+@pytest.mark.parametrize(
+    ("override", "command"),
+    [
+        pytest.param(override, command, id=f"{where}-{override}")
+        for where, override, command in documented_commands()
+    ],
+)
+def test_every_documented_set_parses(override: str, command: list[str]) -> None:
+    """Each ``--set`` parses alone, or, where it depends on others (a share of starts that must be drawn),
+    with the rest of its command."""
     errors = []
-    for preset in PRESETS:
-        for scale in SCALES:
-            try:
-                resolve(preset, scale, [override])
-                return
-            except ConfigError as err:
-                errors.append(f"{preset} ({scale}): {err}")
-    refused = f"{where}: --set {override} is refused by every trainer kind and scale:\n"
+    for overrides in ([override], command):
+        for preset in PRESETS:
+            for scale in SCALES:
+                try:
+                    resolve(preset, scale, overrides)
+                    return
+                except ConfigError as err:
+                    errors.append(f"{preset} ({scale}, {' '.join(overrides)}): {err}")
+    refused = f"--set {override} is refused by every trainer kind and scale, alone and in its command:\n"
     pytest.fail(refused + "\n".join(errors))
 
 
