@@ -458,7 +458,8 @@ class FetchTrainer:
 
         def acting(obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
             actions = act(obs, achieved, goal)
-            chosen = rng.random(actions.shape[0]) < eps
+            draws: np.ndarray = rng.random((actions.shape[0],))
+            chosen = draws < eps
             uniform = rng.uniform(-1.0, 1.0, size=actions.shape).astype(actions.dtype)
             result: np.ndarray = np.where(chosen[:, None], uniform, actions)
             return result
