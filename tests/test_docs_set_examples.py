@@ -24,14 +24,12 @@ SCALES = ("tiny", "small")  # 2 and 3 blocks: some options need three
 def documented_commands() -> list[tuple[str, str, list[str]]]:
     """(where, ``key=value``, every ``key=value`` of its command) for every ``--set`` written in the
     documents; a command runs on over lines that end with a backslash."""
-    found = []
+    commands: list[list[tuple[str, str]]] = []
     for path in DOCUMENTS:
-        command: list[tuple[str, str]] = []
         continued = False
         for number, line in enumerate(path.read_text().splitlines(), start=1):
             if not continued:
-                found += [(where, override, [o for _, o in command]) for where, override in command]
-                command = []
+                commands.append([])
             continued = line.rstrip().endswith("\\")
             if line.startswith("$ "):  # a documented session: its exact output is checked below
                 continue
@@ -39,8 +37,10 @@ def documented_commands() -> list[tuple[str, str, list[str]]]:
                 if key == "key.sub":  # the syntax itself
                     continue
                 value = "2" if PLACEHOLDER.match(value) else value.rstrip(".:")
-                command.append((f"{path.relative_to(ROOT)}:{number}", f"{key}={value}"))
-        found += [(where, override, [o for _, o in command]) for where, override in command]
+                commands[-1].append((f"{path.relative_to(ROOT)}:{number}", f"{key}={value}"))
+    found = [
+        (where, override, [o for _, o in command]) for command in commands for where, override in command
+    ]
     return found
 
 

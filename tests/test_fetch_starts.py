@@ -280,6 +280,22 @@ def test_a_stack_under_the_held_block_takes_it_when_the_fingers_open(
         assert achieved[k, lay.above_index(int(held[k]), int(upper))] == 1  # the released block is on top
 
 
+def test_one_opening_step_over_a_gap_drops_the_held_block_onto_the_stack() -> None:
+    """The state a random step reaches from a raised start: the block falls 2 cm onto the stack and the
+    fingers closing again catch it there (docs/gangstr.md, "Random steps")."""
+    config = StartsConfig(stack_held=1.0, stack_held_under=1.0, stack_of_two=0.0, stack_held_under_gap=0.02)
+    env, draw, obs, _ = _arranged(3, 24, config, seed=5)
+    rows = np.flatnonzero(draw.kinds == STACK_HELD)
+    assert rows.size == 24
+    for step in range(15):
+        action = np.zeros((env.num_envs, 4))
+        action[:, 3] = 1.0 if step == 0 else -1.0
+        obs, *_ = env.step(action)
+    classes = classify_codes(pack_configurations(obs["achieved_goal"][rows], check=False), 3)
+    assert (classes == CLASS_NAMES.index("S3")).all()
+    assert held_blocks(obs["observation"], 3)[rows, draw.held_blocks[rows]].all()
+
+
 def test_the_share_of_stacks_under_the_held_block_follows_stack_held_under() -> None:
     config = StartsConfig(stack_held=0.5, stack_held_under=0.4, held=0.2)
     sampler = StartSampler(config, 3, np.random.default_rng(6))

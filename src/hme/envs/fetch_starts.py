@@ -24,8 +24,7 @@ keeps them:
   centred under the grip site, at rest: at height 0 it is between the fingers and closing them grasps it.
   No other block may lie in the open fingers' footprint (:func:`blocks_in_open_fingers`), which the caller
   checks; the environment swaps the robot's state in
-  (:meth:`hme.envs.vector.FetchManipulateVectorEnv.arrange_starts`).
-
+  (:meth:`hme.envs.vector.FetchManipulateVectorEnv.arrange_starts`);
 * **held over a stack**: a stack of two built right below the held block (its base moved under the grip
   site first, :func:`move_under_grip`); with the robot as reset the held block hangs about 1 cm above the
   stack's top, and a given gap puts the gripper at :func:`grip_height_over_stack` instead (the robot of

@@ -246,10 +246,11 @@ class FetchManipulateVectorEnv(VectorEnv):
         stack_rows = np.asarray(stack_rows, dtype=np.int64)
         below_rows, below_blocks = self._rows_with_blocks(below_rows, below_blocks, "below")
         grasp_rows, grasp_blocks = self._rows_with_blocks(grasp_rows, grasp_blocks, "grasp")
-        if under_rows is not None and np.asarray(under_rows).size:
-            under = np.isin(stack_rows, np.asarray(under_rows, dtype=np.int64))
-            if under.sum() != np.unique(np.asarray(under_rows)).size:
-                raise ValueError(f"under_rows {np.asarray(under_rows).tolist()} must be stack rows")
+        under_rows = np.zeros(0, dtype=np.int64) if under_rows is None else np.asarray(under_rows, np.int64)
+        if under_rows.size:
+            under = np.isin(stack_rows, under_rows)
+            if under.sum() != np.unique(under_rows).size:
+                raise ValueError(f"under_rows {under_rows.tolist()} must be stack rows")
             bases = np.asarray(stack_orders, dtype=np.int64)[under, 0]
             if under_gap is not None:
                 over = np.sort(stack_rows[under])

@@ -70,6 +70,12 @@ if TYPE_CHECKING:
     from hme.rl.sac import SACAgent
 
 
+def _uniform_actions(rng: np.random.Generator, count: int) -> np.ndarray:
+    """``count`` float32 actions uniform in [-1, 1]^4 (the warm-up's and the random steps')."""
+    actions: np.ndarray = rng.uniform(-1.0, 1.0, size=(count, 4)).astype(np.float32)
+    return actions
+
+
 class FetchTrainerConfig(BaseModel):
     """The ``trainer`` section of a ``fetch`` run. Defaults are the paper's (Table 4, A.4-A.6)."""
 
@@ -446,7 +452,7 @@ class FetchTrainer:
         return result
 
     def _random_act(self, obs: np.ndarray, achieved: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        return self.action_rng.uniform(-1.0, 1.0, size=(obs.shape[0], 4)).astype(np.float32)
+        return _uniform_actions(self.action_rng, obs.shape[0])
 
     def _with_random_steps(self, act: ActFn) -> ActFn:
         """``act`` with each world's action replaced, with probability ``random_eps``, by a uniform one
@@ -460,8 +466,7 @@ class FetchTrainer:
             actions = act(obs, achieved, goal)
             draws: np.ndarray = rng.random((actions.shape[0],))
             chosen = draws < eps
-            uniform = rng.uniform(-1.0, 1.0, size=actions.shape).astype(actions.dtype)
-            result: np.ndarray = np.where(chosen[:, None], uniform, actions)
+            result: np.ndarray = np.where(chosen[:, None], _uniform_actions(rng, actions.shape[0]), actions)
             return result
 
         return acting
