@@ -20,7 +20,14 @@ the stack or the pair) are left out and counted. With the deterministic policy (
 evaluation) and the stochastic one (as training). With ``--trace``, the rollouts from the held-over starts
 are also followed step by step: the share of worlds whose gripper command opens (> 0), the share still
 holding the block, and the held block's median offset from where the goal puts it (height and horizontal
-distance). Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
+distance). With ``--released STEPS`` (and ``--under``), the stack_held starts are first released by the
+script: ``STEPS`` steps with the arm still and the fingers commanded open, so that the held block drops
+onto the stack and the open gripper stands around it (the state a learnt release leads to); the policy
+then takes over towards the same goal, and "end goal" says whether it leaves the stack of three standing.
+Where the policy takes over from a stack_held start (released or not), the twin critic's min(Q1, Q2) is
+read for the policy's deterministic action, for staying still (no motion, fingers open), for rising (full
+upward motion, fingers open) and for 16 uniform random actions (no physics stepped, no training random
+number drawn). Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
 """
 
 from __future__ import annotations
@@ -58,6 +65,11 @@ POLICIES = ("deterministic", "stochastic")
 TRACE_STEPS = (0, 1, 2, 3, 5, 8, 12, 20)
 """Steps shown by ``--trace`` (and the last one)."""
 STARTS = ("stack_held", "pair_held", "coplanar")
+STILL_OPEN = np.array([0.0, 0.0, 0.0, 1.0], dtype=np.float32)
+"""The scripted release's action: no motion, the fingers commanded open."""
+RISE_OPEN = np.array([0.0, 0.0, 1.0, 1.0], dtype=np.float32)
+"""Full upward motion with the fingers open: moving away from a built stack without touching it."""
+RANDOM_ACTIONS = 16
 
 
 def held_over_goals(
@@ -109,6 +121,47 @@ def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], st
         "configs": np.stack(configs, axis=1),
         "observations": np.stack(observations, axis=1),
         "actions": np.stack(actions, axis=1),
+    }
+
+
+def release(env: FetchManipulateVectorEnv, obs: dict[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
+    """``steps`` scripted steps of :data:`STILL_OPEN` in every world; returns the observation after them."""
+    action = np.broadcast_to(STILL_OPEN, (env.num_envs, STILL_OPEN.size)).copy()
+    for _ in range(steps):
+        obs, *_ = env.step(action)
+    return obs
+
+
+@torch.no_grad()
+def handover_q(agent: Any, obs: dict[str, np.ndarray], seed: int) -> dict[str, float]:
+    """Mean min(Q1, Q2) at ``obs`` of the policy's deterministic action, of :data:`STILL_OPEN`, of
+    :data:`RISE_OPEN` and of :data:`RANDOM_ACTIONS` uniform actions; the shares of worlds where staying
+    still and where rising are valued above the policy's action."""
+    o, a, g = agent.inputs(obs["observation"], obs["achieved_goal"], obs["desired_goal"])
+    mean, _ = agent.actor(o, a, g)
+    policy = torch.tanh(mean)
+    n = o.shape[0]
+
+    def q_of(action: torch.Tensor) -> np.ndarray:
+        return torch.min(*agent.critic(o, a, g, action)).reshape(-1).cpu().numpy()
+
+    q_policy = q_of(policy)
+    q_still = q_of(torch.as_tensor(STILL_OPEN, device=o.device).expand(n, -1))
+    q_rise = q_of(torch.as_tensor(RISE_OPEN, device=o.device).expand(n, -1))
+    generator = torch.Generator(device=o.device).manual_seed(seed)
+    random = torch.rand((RANDOM_ACTIONS * n, policy.shape[1]), generator=generator, device=o.device) * 2 - 1
+    repeat = [x.repeat(RANDOM_ACTIONS, 1) for x in (o, a, g)]
+    q_random = torch.min(*agent.critic(*repeat, random)).reshape(RANDOM_ACTIONS, n).cpu().numpy()
+    return {
+        "q_policy": float(q_policy.mean()),
+        "q_still": float(q_still.mean()),
+        "q_rise": float(q_rise.mean()),
+        "q_random_mean": float(q_random.mean()),
+        "q_random_std": float(q_random.std(axis=0).mean()),
+        "still_above_policy": float((q_still > q_policy).mean()),
+        "rise_above_policy": float((q_rise > q_policy).mean()),
+        "policy_z_mean": float(policy[:, 2].mean()),
+        "policy_xy_norm": float(torch.linalg.vector_norm(policy[:, :2], dim=1).mean()),
     }
 
 
@@ -185,14 +238,27 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                             held = np.full_like(held, -1)
                         else:
                             obs = env.set_goals(goals)
+                        released = args.released is not None and from_start == "stack_held"
+                        if released:
+                            obs = release(env, obs, args.released)
+                        if from_start == "stack_held":
+                            built = (obs["achieved_goal"] == goals).all(axis=1)
+                            placed_obs = {name: value[placed] for name, value in obs.items()}
+                            handover = {
+                                "built": float(built[placed].mean()),
+                                **handover_q(trainer.agent, placed_obs, args.seed),
+                            }
                         reseed_policy(trainer.agent, args.seed)
                         trajectory = roll(env, acts[policy], obs, steps)
                         keep = {name: value[placed] for name, value in trajectory.items()}
                         numbers = summarise(keep, goals[placed], held[placed], class_name, 3)
                         numbers["fallbacks"] = int((~placed).sum())
+                        if from_start == "stack_held":
+                            numbers["handover"] = handover
                         if args.trace and from_start != "coplanar":
                             numbers["trace"] = trace(keep, held[placed], target[placed], 3)
-                        key = f"{policy}/{from_start}->{class_name}"
+                        start_name = f"{from_start} released" if released else from_start
+                        key = f"{policy}/{start_name}->{class_name}"
                         results[key] = numbers
                         print(
                             f"  {run_dir.name}: {key}: end goal {numbers['end_goal']:.2f}, ever "
@@ -227,6 +293,12 @@ def markdown(report: dict[str, Any]) -> str:
             )
             if report["under"]
             else ""
+        )
+        + (
+            f" Released rows: the stack_held starts after {report['released']} scripted steps with the arm "
+            "still and the fingers open (--released); the policy takes over from there."
+            if report.get("released") is not None
+            else ""
         ),
         "",
     ]
@@ -249,6 +321,40 @@ def markdown(report: dict[str, Any]) -> str:
                 f"{n['ever_goal']:.3f} | {n['end_class']:.3f} | {n['still_held']:.3f} |"
             )
         lines.append("")
+        handovers = {key: n["handover"] for key, n in run["results"].items() if "handover" in n}
+        if handovers:
+            lines += [
+                "Where the policy takes over from a stack_held start (after the scripted release in "
+                "released rows): built, the share of worlds in the goal (the stack of three) there; "
+                "min(Q1, Q2) of the policy's deterministic action, of staying still with the fingers open, "
+                "of rising with them open, and of 16 uniform random actions (mean, and its std over the "
+                "actions); the shares of worlds where staying still and rising are valued above the "
+                "policy's action; the policy's mean vertical command and horizontal command's norm.",
+                "",
+                *table_header(
+                    ["policy", "start -> goal"],
+                    [
+                        "built",
+                        "Q policy",
+                        "Q still",
+                        "Q rise",
+                        "Q random (std)",
+                        "still > policy",
+                        "rise > policy",
+                        "policy z",
+                        "policy |xy|",
+                    ],
+                ),
+            ]
+            for key, h in handovers.items():
+                policy, cell = key.split("/", 1)
+                lines.append(
+                    f"| {policy} | {cell} | {h['built']:.2f} | {h['q_policy']:.3f} | {h['q_still']:.3f} | "
+                    f"{h['q_rise']:.3f} | {h['q_random_mean']:.3f} ({h['q_random_std']:.3f}) | "
+                    f"{h['still_above_policy']:.2f} | {h['rise_above_policy']:.2f} | "
+                    f"{h['policy_z_mean']:+.2f} | {h['policy_xy_norm']:.2f} |"
+                )
+            lines.append("")
         for key, n in run["results"].items():
             if "trace" not in n:
                 continue
@@ -283,6 +389,14 @@ def main(argv: list[str] | None = None) -> int:
         "(trainer.starts.stack_held_under_gap; default: as the initial pose leaves it)",
     )
     parser.add_argument(
+        "--released",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="with --under: release the stack_held starts' block by STEPS scripted steps (arm still, fingers "
+        "open) before the policy takes over",
+    )
+    parser.add_argument(
         "--trace", action="store_true", help="follow the rollouts from held-over starts step by step"
     )
     args = parser.parse_args(argv)
@@ -290,9 +404,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--rollouts must be at least 1, got {args.rollouts}")
     if args.under_gap is not None and not args.under:
         parser.error(f"--under-gap {args.under_gap} needs --under (it sets the gap of those starts)")
+    if args.released is not None and (args.released < 1 or not args.under):
+        parser.error(f"--released {args.released} needs --under and at least 1 step")
     torch.set_num_threads(1)
     runs = [probe_run(run_dir, args) for run_dir in args.run_dirs]
-    fields = {"seed": args.seed, "rollouts": args.rollouts, "under": args.under, "under_gap": args.under_gap}
+    fields = {
+        "seed": args.seed,
+        "rollouts": args.rollouts,
+        "under": args.under,
+        "under_gap": args.under_gap,
+        "released": args.released,
+    }
     write_report("probe_building.py", argv, fields, runs, args.out, markdown)
     return 0
 
