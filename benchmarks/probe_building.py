@@ -40,10 +40,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from hme.envs.fetch_scene import BLOCK_HALF_SIZE
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import block_positions, held_blocks
-from hme.fetch.starts import PAIR_HELD, STACK_HELD, StartSampler, StartsConfig
+from hme.fetch.starts import PAIR_HELD, STACK_HELD, StartSampler, StartsConfig, build_positions
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.semantics.layout import configurations_from_positions
@@ -95,16 +94,9 @@ def held_over_goals(
     sampler = StartSampler(config, n_blocks, np.random.default_rng(seed))
     draw, obs = sampler.start(env, np.arange(k))
     placed = draw.kinds == BUILDS[start][1]
-    positions = block_positions(obs["observation"], n_blocks).astype(np.float64)
-    rows = np.arange(k)
-    if start == "stack_held":
-        top = draw.orders[rows, np.maximum((draw.orders >= 0).sum(axis=1) - 1, 0)]
-        under = positions[rows, top]
-    else:
-        under = positions[rows[:, None], np.maximum(draw.pairs, 0)].mean(axis=1)
-    target = positions.copy()
-    target[rows, draw.held_blocks] = under + np.array([0.0, 0.0, 2.0 * BLOCK_HALF_SIZE])
+    target = build_positions(draw, obs["observation"], n_blocks)
     goals = configurations_from_positions(target, on_table_z)
+    rows = np.arange(k)
     return placed, goals, draw.held_blocks, target[rows, draw.held_blocks]
 
 

@@ -44,6 +44,7 @@ from hme.fetch.starts import (
     STACK_HELD,
     StartSampler,
     StartsConfig,
+    build_targets,
 )
 from hme.goals.evaluation import CLASS_NAMES, classify_codes, evaluation_classes
 from hme.semantics.configuration import pack_configurations
@@ -310,6 +311,88 @@ def test_the_share_of_stacks_under_the_held_block_follows_stack_held_under() -> 
     assert (again.kinds == draw.kinds).all() and (again.under_grip == draw.under_grip).all()
 
 
+def test_build_goals_are_drawn_after_the_rest_for_held_over_starts_only() -> None:
+    """A share build_goals of the stack_held and pair_held starts gets a build goal; the start types,
+    blocks and stacks are those drawn without the option, which draws nothing at 0."""
+    config = {"stack_held": 0.3, "pair_held": 0.3, "held": 0.2}
+    clear, sides = np.ones((4000, 3), dtype=bool), np.ones((4000, 3))
+    plain = StartSampler(StartsConfig(**config), 3, np.random.default_rng(7))
+    first = plain.draw(clear, sides=sides)
+    building = StartSampler(StartsConfig(**config, build_goals=0.4), 3, np.random.default_rng(7))
+    draw = building.draw(clear, sides=sides)
+    for name in ("kinds", "held_blocks", "orders", "pairs", "under_grip"):
+        assert (getattr(draw, name) == getattr(first, name)).all(), name
+    held_over = np.isin(draw.kinds, (STACK_HELD, PAIR_HELD))
+    assert not first.build_goal.any() and not draw.build_goal[~held_over].any()
+    assert abs(draw.build_goal[held_over].mean() - 0.4) < 0.05  # +-4 sd of 2400 draws
+    assert building.metrics()["starts/build_goals"] == draw.build_goal.sum()
+    assert "starts/build_goals" not in plain.metrics()
+    again = StartSampler(StartsConfig(**config), 3, np.random.default_rng(7))
+    again.draw(clear, sides=sides)
+    assert again.rng.bit_generator.state == plain.rng.bit_generator.state
+    assert building.rng.bit_generator.state != plain.rng.bit_generator.state  # one more uniform per world
+
+
+@pytest.mark.parametrize(("config", "built"), [({"pair_held": 1.0}, "P3"), ({"stack_held": 1.0}, "S3")])
+def test_build_targets_put_the_held_block_on_the_stack_or_the_pair(
+    config: dict[str, float], built: str
+) -> None:
+    env, draw, obs, _ = _arranged(3, 16, StartsConfig(**config), seed=4)
+    targets = build_targets(draw, obs["observation"], 3, env.on_table_z)
+    classes = classify_codes(pack_configurations(targets, check=False), 3)
+    over = draw.kinds != HELD
+    assert over.any() and (classes[over] == CLASS_NAMES.index(built)).all()
+    assert (targets[~over] == obs["achieved_goal"][~over]).all()  # nothing to build: as it is
+    lay = env.layout
+    for k in np.flatnonzero(over):
+        below = draw.pairs[k] if built == "P3" else draw.orders[k, 1:2]
+        for block in below:
+            assert targets[k, lay.above_index(int(draw.held_blocks[k]), int(block))] == 1
+
+
+def test_the_build_target_of_a_raised_start_is_what_opening_the_fingers_builds() -> None:
+    config = StartsConfig(stack_held=1.0, stack_held_under=1.0, stack_held_under_gap=0.02, build_goals=1.0)
+    env, draw, obs, _ = _arranged(3, 24, config, seed=5)
+    assert (draw.kinds == STACK_HELD).all() and draw.build_goal.all()
+    targets = build_targets(draw, obs["observation"], 3, env.on_table_z)
+    assert not (targets == obs["achieved_goal"]).all(axis=1).any()  # not built yet
+    opened = np.zeros((env.num_envs, 4))
+    opened[:, 3] = 1.0
+    for _ in range(10):
+        obs, *_ = env.step(opened)
+    assert (targets == obs["achieved_goal"]).all()
+
+
+def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memory() -> None:
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
+
+    known = -np.ones((1, layout(3).dim), dtype=np.int8)
+    known[0, 0] = 1  # one pair close, nothing above: C1
+    memory = GoalMemory(known.shape[1])
+    memory.add_reached(pack_configurations(known).tolist(), known)
+    env = FetchManipulateVectorEnv(32, n_blocks=3, num_threads=1)
+    sampler = StartSampler(
+        StartsConfig(stack_held=0.5, pair_held=0.5, build_goals=0.5), 3, np.random.default_rng(3)
+    )
+    runner = EpisodeRunner(env, 2, 2, PlannerSettings("direct", 0.0, 5, 10), "always", starts=sampler)
+    still = lambda obs, achieved, goal: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
+    batches: list = []
+    runner.collect(1, still, memory, SemanticGraph(), np.random.default_rng(0), batches.append, Profile())
+    _, goals, _ = batches[0].codes()
+    built = classify_codes(goals, 3)
+    kinds = batches[0].start
+    from_memory = goals == pack_configurations(known)[0]
+    assert (
+        from_memory
+        | ((kinds == STACK_HELD) & (built == CLASS_NAMES.index("S3")))
+        | ((kinds == PAIR_HELD) & (built == CLASS_NAMES.index("P3")))
+    ).all()
+    assert (~from_memory).sum() == sampler.metrics()["starts/build_goals"] > 0 and from_memory.any()
+    env.close()
+
+
 def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
     sampler = StartSampler(StartsConfig(stack_held=1.0), 3, np.random.default_rng(0))
     draw = sampler.draw(np.zeros((20, 3), dtype=bool))
@@ -506,6 +589,12 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
             r"starts\.stack_held=0\.0",
         ),
         (["trainer.starts.stack_held_under_gap=0.06"], r"stack_held_under_gap"),
+        (
+            ["trainer.starts.build_goals=0.5"],
+            r"build_goals=0\.5 sets the goals of starts that are never drawn: starts\.stack_held=0\.0, "
+            r"starts\.pair_held=0\.0",
+        ),
+        (["trainer.starts.build_goals=1.5"], r"build_goals"),
         (["trainer.starts.grasp_heights=[0.0,0.12]"], r"grasp height 0\.12 m is outside \[0, 0\.1\]"),
         (["trainer.starts.grasp_heights=[-0.01]"], r"grasp height -0\.01 m is outside"),
         (["trainer.starts.grasp_heights=[]"], r"grasp_heights"),

@@ -27,6 +27,7 @@ import numpy as np
 from hme.agent.semantic_graph import cap_path
 from hme.agent.stability import reached_stably
 from hme.fetch.social import EXPLORE, FRONTIER, INDIVIDUAL, STEPPING_STONE
+from hme.fetch.starts import build_targets
 from hme.semantics.configuration import pack_configurations, unpack_configurations
 
 if TYPE_CHECKING:
@@ -238,7 +239,9 @@ class EpisodeRunner:
             its frontier goal pursues the partner's beyond goal from its first rollout.
         starts: the training start distribution (:mod:`hme.fetch.starts`), applied to every reset
             world; None: every reset is coplanar (the paper). A world that starts an episode without a
-            reset keeps the start type of the episode before.
+            reset keeps the start type of the episode before. A start drawn with a build goal
+            (``starts.build_goals``) pursues what one release builds from it instead of a goal from the
+            memory (a social episode pursues the partner's goal still).
     """
 
     def __init__(
@@ -262,6 +265,8 @@ class EpisodeRunner:
         self.impossible_goal = -np.ones(env.layout.dim, dtype=np.int8)
         self._needs_reset = np.ones(env.num_envs, dtype=bool)  # worlds never reset yet
         self.start_kind = np.zeros(env.num_envs, dtype=np.int8)  # each world's episode start type
+        self._build_goal = np.zeros(env.num_envs, dtype=bool)  # just arranged with a build goal
+        self._build_key = np.zeros(env.num_envs, dtype=np.int64)  # that goal's key
 
     def collect(
         self,
@@ -367,6 +372,12 @@ class EpisodeRunner:
                     goal_keys = [
                         int(pack_configurations(self.impossible_goal[None], check=False)[0])
                     ] * rows.size
+                building = self._build_goal[rows]
+                if building.any():
+                    goal_keys = list(goal_keys)
+                    for i in np.flatnonzero(building).tolist():
+                        goal_keys[i] = int(self._build_key[rows[i]])
+                    self._build_goal[rows] = False
                 at_frontier: dict[int, Hashable] = {}
                 if social is not None and phase is not None:
                     goal_keys = list(goal_keys)
@@ -389,6 +400,10 @@ class EpisodeRunner:
         assert self.starts is not None
         draw, obs = self.starts.start(self.env, rows)
         self.start_kind[rows] = draw.kinds
+        if draw.build_goal.any():
+            targets = build_targets(draw, obs["observation"][rows], self.n_blocks, self.env.on_table_z)
+            self._build_goal[rows] = draw.build_goal
+            self._build_key[rows] = pack_configurations(targets, check=False)
         return obs
 
     @staticmethod

@@ -43,6 +43,10 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
   no block has room, the world starts as a held one and is counted in ``starts/crowded``;
 * coplanar otherwise (``1 - held - stack - below - grasp - stack_held - pair_held``).
 
+With ``build_goals`` a share of the stack_held and pair_held starts pursues what one release builds from
+them (:func:`build_targets`: the held block put on the stack, or on the pair) instead of a goal drawn from
+the goal memory.
+
 Evaluation always starts coplanar. With every probability 0 (the default) nothing is
 drawn, so every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a
 non-coplanar start become known goals (and stepping stones the partner sees) or only those of coplanar
@@ -58,8 +62,10 @@ from typing import TYPE_CHECKING, Any, Literal, TypedDict
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from hme.envs.fetch_scene import GRASP_HEIGHT_LIMIT, GRIP_HEIGHT_LIMIT, check_grasp_height
+from hme.envs.fetch_core import BLOCK_DIM, BODY_DIM
+from hme.envs.fetch_scene import BLOCK_HALF_SIZE, GRASP_HEIGHT_LIMIT, GRIP_HEIGHT_LIMIT, check_grasp_height
 from hme.envs.fetch_starts import grip_height_over_stack
+from hme.semantics.layout import configurations_from_positions
 
 if TYPE_CHECKING:
     from hme.envs.fetch_manipulate import ObsDict
@@ -128,6 +134,14 @@ class StartsConfig(BaseModel):
         "stack_held_under, the gripper raised to make it (None: as the initial pose leaves it, about 1 cm, "
         "perceived as the taller stack; from 0.01 on it is not).",
     )
+    build_goals: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Share of stack_held and pair_held starts whose episode pursues the configuration one "
+        "release builds from them (the held block put on the stack, or on the pair) instead of a goal drawn "
+        "from the goal memory (0: every goal is drawn from the memory, the paper's).",
+    )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,
@@ -167,6 +181,12 @@ class StartsConfig(BaseModel):
                 f"starts.stack_held_under_gap={self.stack_held_under_gap} sets the gap of starts that are "
                 f"never drawn: starts.stack_held={self.stack_held}, starts.stack_held_under="
                 f"{self.stack_held_under} (both must be above 0)"
+            )
+        if self.build_goals > 0.0 and self.stack_held + self.pair_held == 0.0:
+            raise ValueError(
+                f"starts.build_goals={self.build_goals} sets the goals of starts that are never drawn: "
+                f"starts.stack_held={self.stack_held}, starts.pair_held={self.pair_held} (one must be "
+                "above 0)"
             )
         return self
 
@@ -214,13 +234,15 @@ class StartsConfig(BaseModel):
 
 
 class StartSamplerState(TypedDict, total=False):
-    """The sampler's checkpoint state: its generator's state, the start counts, ``lowered`` and
-    ``crowded`` (absent from checkpoints written before below starts existed)."""
+    """The sampler's checkpoint state: its generator's state, the start counts, ``lowered``, ``crowded``
+    (absent from checkpoints written before below starts existed) and ``build_goals`` (absent before build
+    goals existed)."""
 
     rng: Mapping[str, Any]
     counts: np.ndarray
     lowered: int
     crowded: int
+    build_goals: int
 
 
 @dataclass(frozen=True)
@@ -244,14 +266,18 @@ class StartDraw:
     """(n,) the side (+1 or -1 along x) of the first block where the second goes (0 elsewhere)."""
     under_grip: np.ndarray
     """(n,) bool: stack_held starts whose stack is built right below the held block."""
+    build_goal: np.ndarray
+    """(n,) bool: stack_held and pair_held starts whose episode pursues what one release builds from them
+    (:func:`build_targets`)."""
 
 
 class StartSampler:
     """Draws start types, held blocks and stacks from its own generator (checkpointed by the trainer).
 
     Every call draws the same amount per world whatever comes out (one uniform for the type, N for the
-    held block, one for the height of a stack or of a grasp start's grip, N for the stack's blocks), so
-    the stream's position depends only on how many worlds were reset.
+    held block, one for the height of a stack or of a grasp start's grip, N for the stack's blocks, and
+    one more uniform for the build goal where ``build_goals`` is above 0), so the stream's position
+    depends only on how many worlds were reset.
     """
 
     def __init__(self, config: StartsConfig, n_blocks: int, rng: np.random.Generator) -> None:
@@ -266,6 +292,8 @@ class StartSampler:
         """Below and grasp starts made coplanar because two blocks lay where the moved one would go, and
         stack_held (pair_held) starts made held ones because no block was clear of the gripper (had room
         beside it)."""
+        self.build_goals = 0
+        """Starts whose episode pursued what one release builds from them."""
 
     def draw(
         self,
@@ -359,10 +387,18 @@ class StartSampler:
         levels = np.asarray(c.grasp_heights)
         level = np.minimum((height_u * levels.size).astype(np.int64), levels.size - 1)
         grip_heights = np.where(kinds == GRASP, levels[level], 0.0)
+        # the build goal: a uniform of its own, drawn only where the option is on (the stream is as before
+        # with it off); the held-over starts that fell back to held ones have nothing to build
+        build_goal = np.zeros(n, dtype=bool)
+        if c.build_goals > 0.0:
+            build_goal = np.isin(kinds, (STACK_HELD, PAIR_HELD)) & (self.rng.random(n) < c.build_goals)
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
         self.crowded += int(crowded.sum()) + int(unstacked.sum()) + int(blocked.sum())
-        return StartDraw(kinds, held_blocks, grip_blocks, orders, grip_heights, pairs, pair_sides, beneath)
+        self.build_goals += int(build_goal.sum())
+        return StartDraw(
+            kinds, held_blocks, grip_blocks, orders, grip_heights, pairs, pair_sides, beneath, build_goal
+        )
 
     def start(self, env: FetchManipulateVectorEnv, rows: np.ndarray) -> tuple[StartDraw, ObsDict]:
         """Draw the start types of the just-reset worlds ``rows`` of ``env`` and arrange them; returns the
@@ -415,6 +451,8 @@ class StartSampler:
         out["starts/lowered"] = self.lowered
         if any(drawn.values()):
             out["starts/crowded"] = self.crowded
+        if self.config.build_goals > 0.0:
+            out["starts/build_goals"] = self.build_goals
         return out
 
     def state_dict(self) -> StartSamplerState:
@@ -423,6 +461,7 @@ class StartSampler:
             "counts": self.counts.copy(),
             "lowered": self.lowered,
             "crowded": self.crowded,
+            "build_goals": self.build_goals,
         }
 
     def load_state_dict(self, state: StartSamplerState) -> None:
@@ -432,6 +471,33 @@ class StartSampler:
         self.counts[: counts.size] = counts  # older checkpoints count fewer start types
         self.lowered = int(state["lowered"])
         self.crowded = int(state.get("crowded", 0))
+        self.build_goals = int(state.get("build_goals", 0))
+
+
+def build_positions(draw: StartDraw, observation: np.ndarray, n_blocks: int) -> np.ndarray:
+    """(n, N, 3) block centres with each stack_held (pair_held) start's held block put on top of its stack
+    (on its pair, at the pair's middle), the other blocks where ``observation`` ((n, O), the arranged
+    starts) has them; other starts: their blocks as they are."""
+    n = observation.shape[0]
+    columns = BODY_DIM + BLOCK_DIM * np.arange(n_blocks)[:, None] + np.arange(3)
+    positions = np.asarray(observation, dtype=np.float64)[:, columns]
+    rows = np.arange(n)
+    top = draw.orders[rows, np.maximum((draw.orders >= 0).sum(axis=1) - 1, 0)]
+    under = np.where(
+        (draw.kinds == PAIR_HELD)[:, None],
+        positions[rows[:, None], np.maximum(draw.pairs, 0)].mean(axis=1),
+        positions[rows, np.maximum(top, 0)],
+    )
+    builds = np.isin(draw.kinds, (STACK_HELD, PAIR_HELD))
+    held = np.maximum(draw.held_blocks, 0)
+    positions[rows[builds], held[builds]] = under[builds] + np.array([0.0, 0.0, 2.0 * BLOCK_HALF_SIZE])
+    return positions
+
+
+def build_targets(draw: StartDraw, observation: np.ndarray, n_blocks: int, on_table_z: float) -> np.ndarray:
+    """(n, D) int8: the configurations of :func:`build_positions`, perceived with ``on_table_z``: what one
+    release builds from each stack_held (pair_held) start (the build goal, ``build_goals``)."""
+    return configurations_from_positions(build_positions(draw, observation, n_blocks), on_table_z)
 
 
 __all__ = [
@@ -446,4 +512,6 @@ __all__ = [
     "StartDraw",
     "StartSampler",
     "StartsConfig",
+    "build_positions",
+    "build_targets",
 ]
