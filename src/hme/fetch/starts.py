@@ -293,7 +293,7 @@ class StartSampler:
         stack_held (pair_held) starts made held ones because no block was clear of the gripper (had room
         beside it)."""
         self.build_goals = 0
-        """Starts whose episode pursued what one release builds from them."""
+        """Starts drawn with a build goal (their episode pursues it unless it is social)."""
 
     def draw(
         self,
