@@ -1,0 +1,179 @@
+"""How must the arm let go to leave a stack of three standing? Scripted releases from raised starts.
+
+``python benchmarks/probe_release.py --worlds 96 --out PREFIX``
+
+No policy: from stack_held starts whose stack of two stands right below the held block with a gap under it
+(``trainer.starts.stack_held_under=1``, ``stack_held_under_gap``), every world first commands the fingers
+open with the arm still for ``k`` steps (``--still``, default 0 1 2 3 5), then moves with the fingers open
+for ``--steps`` steps (default 12) in one of these ways:
+
+* ``still``: no motion (the scripted release of ``probe_building.py --released``);
+* ``up``: full upward motion;
+* ``side``: full horizontal motion in a direction drawn per world (seeded);
+* ``up-side``: both at once, a vertical command of +0.8 and a horizontal one of norm 1.0 (about what a
+  trained policy of the lifting study commands when it lets go: +0.82 and 0.99).
+
+With ``k = 0`` the motion starts at the step the fingers are first commanded open (a moving release). For
+each schedule: the share of worlds in the stack of three after the ``k`` still steps, at the end, and at
+any step, and the median distance the released block ends from its place on the stack. Three blocks; the
+physics is the one the runs train in (one thread, the authors' ``on_table`` threshold). Writes
+``PREFIX.json`` and ``PREFIX.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hme.envs.vector import FetchManipulateVectorEnv
+from hme.fetch.diagnostics import block_positions
+from hme.semantics.layout import ON_TABLE_Z
+from probe_building import STILL_OPEN, held_over_goals
+from probe_grasp import git_commit
+
+MOTIONS = ("still", "up", "side", "up-side")
+"""The ways the arm moves after the still steps, fingers open (see the module docstring)."""
+UP_SIDE = (0.8, 1.0)
+"""The vertical command and the horizontal norm of ``up-side``."""
+
+
+def motion_actions(motion: str, worlds: int, rng: np.random.Generator) -> np.ndarray:
+    """(worlds, 4) the action of ``motion`` in each world: fingers open, a horizontal direction per world."""
+    angle = rng.uniform(0.0, 2.0 * np.pi, size=worlds)
+    horizontal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    action = np.broadcast_to(STILL_OPEN, (worlds, 4)).copy()
+    if motion == "up":
+        action[:, 2] = 1.0
+    elif motion == "side":
+        action[:, :2] = horizontal
+    elif motion == "up-side":
+        action[:, :2] = UP_SIDE[1] * horizontal
+        action[:, 2] = UP_SIDE[0]
+    elif motion != "still":
+        raise ValueError(f"unknown motion {motion!r}; expected one of {', '.join(MOTIONS)}")
+    return action.astype(np.float32)
+
+
+def release_schedule(
+    env: FetchManipulateVectorEnv, still: int, motion: str, steps: int, gap: float, seed: int
+) -> dict[str, float]:
+    """One schedule over every world of ``env``: ``still`` steps arm still and fingers open, then ``steps``
+    of ``motion``; the shares in the stack of three (after the still steps, at the end, ever) and the
+    released block's median distance from its place (m), over the worlds that got a raised start."""
+    placed, goals, held, target = held_over_goals(env, "stack_held", seed, ON_TABLE_Z, True, gap)
+    obs = env.set_goals(goals)
+    in_goal = [(obs["achieved_goal"] == goals).all(axis=1)]
+    hold = np.broadcast_to(STILL_OPEN, (env.num_envs, 4)).copy()
+    for _ in range(still):
+        obs, *_ = env.step(hold)
+        in_goal.append((obs["achieved_goal"] == goals).all(axis=1))
+    after_still = in_goal[-1]
+    move = motion_actions(motion, env.num_envs, np.random.default_rng(seed + 1))
+    for _ in range(steps):
+        obs, *_ = env.step(move)
+        in_goal.append((obs["achieved_goal"] == goals).all(axis=1))
+    rows = np.arange(env.num_envs)
+    moved = np.linalg.norm(block_positions(obs["observation"], env.n_blocks)[rows, held] - target, axis=1)
+    ever = np.stack(in_goal, axis=1).any(axis=1)
+    return {
+        "worlds": int(placed.sum()),
+        "after_still": float(after_still[placed].mean()),
+        "end": float(in_goal[-1][placed].mean()),
+        "ever": float(ever[placed].mean()),
+        "median_offset_m": float(np.median(moved[placed])),
+    }
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The end shares as a table (motion x still steps), then every number."""
+    still = report["still"]
+    lines = [
+        "# Scripted releases from raised starts",
+        "",
+        f"`{report['command']}` (commit {report['commit']}): {report['worlds']} worlds, gap "
+        f"{report['gap']} m, {report['steps']} steps of the motion after the still steps, seed "
+        f"{report['seed']}.",
+        "",
+        "Share of worlds in the stack of three at the end:",
+        "",
+        "| motion after letting go | " + " | ".join(f"{k} still steps" for k in still) + " |",
+        "|---|" + "---:|" * len(still),
+    ]
+    for motion in report["motions"]:
+        cells = [f"{report['results'][f'{motion}/{k}']['end']:.3f}" for k in still]
+        lines.append(f"| {motion} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "| schedule | worlds | in S3 after the still steps | at the end | ever | released block's median "
+        "distance from its place (cm) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for key, r in report["results"].items():
+        lines.append(
+            f"| {key} | {r['worlds']} | {r['after_still']:.3f} | {r['end']:.3f} | {r['ever']:.3f} | "
+            f"{100 * r['median_offset_m']:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run every schedule; write the JSON and the Markdown."""
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--worlds", type=int, default=96, help="worlds per schedule")
+    parser.add_argument("--still", type=int, nargs="+", default=[0, 1, 2, 3, 5], help="still steps to try")
+    parser.add_argument("--steps", type=int, default=12, help="steps of the motion after the still steps")
+    parser.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=MOTIONS)
+    parser.add_argument("--gap", type=float, default=0.02, help="trainer.starts.stack_held_under_gap (m)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("probe_out/release_probe"))
+    args = parser.parse_args(argv)
+    if args.worlds < 1:
+        parser.error(f"--worlds must be at least 1, got {args.worlds}")
+    if min(args.still) < 0 or args.steps < 0:
+        parser.error(f"--still and --steps must be 0 or more, got {args.still} and {args.steps}")
+    if args.gap <= 0.0:
+        parser.error(f"--gap must be above 0 (a start not yet perceived as the stack), got {args.gap}")
+    env = FetchManipulateVectorEnv(args.worlds, n_blocks=3, num_threads=1, on_table_z=ON_TABLE_Z)
+    results: dict[str, Any] = {}
+    try:
+        for motion in args.motions:
+            for still in args.still:
+                began = time.perf_counter()
+                r = release_schedule(env, still, motion, args.steps, args.gap, args.seed)
+                results[f"{motion}/{still}"] = r
+                print(
+                    f"{motion}, {still} still steps: end {r['end']:.2f}, ever {r['ever']:.2f} "
+                    f"({time.perf_counter() - began:.0f} s)",
+                    flush=True,
+                )
+    finally:
+        env.close()
+    command = "python benchmarks/probe_release.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    report = {
+        "command": command.strip(),
+        "commit": git_commit(),
+        "worlds": args.worlds,
+        "still": args.still,
+        "steps": args.steps,
+        "motions": args.motions,
+        "gap": args.gap,
+        "seed": args.seed,
+        "results": results,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
+    args.out.with_suffix(".md").write_text(markdown(report))
+    print(f"wrote {args.out.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
