@@ -13,6 +13,10 @@ for ``--steps`` steps (default 12) in one of these ways:
 * ``up-side``: both at once, a vertical command of +0.8 and a horizontal one of norm 1.0 (about what a
   trained policy of the lifting study commands when it lets go: +0.82 and 0.99).
 
+``--horizontal NORM [NORM ...]`` runs ``side`` and ``up-side`` once per horizontal norm (default 1.0),
+named ``side@NORM`` and ``up-side@NORM`` where a norm other than 1 is asked for: how much sideways motion
+a release tolerates.
+
 With ``k = 0`` the motion starts at the step the fingers are first commanded open (a moving release). For
 each schedule: the share of worlds in the stack of three after the ``k`` still steps, at the end, and at
 any step, and the median distance the released block ends from its place on the stack. Three blocks; the
@@ -39,33 +43,43 @@ from probe_grasp import git_commit
 
 MOTIONS = ("still", "up", "side", "up-side")
 """The ways the arm moves after the still steps, fingers open (see the module docstring)."""
-UP_SIDE = (0.8, 1.0)
-"""The vertical command and the horizontal norm of ``up-side``."""
+UP_SIDE = 0.8
+"""The vertical command of ``up-side``."""
 
 
-def motion_actions(motion: str, worlds: int, rng: np.random.Generator) -> np.ndarray:
-    """(worlds, 4) the action of ``motion`` in each world: fingers open, a horizontal direction per world."""
+def motion_actions(
+    motion: str, worlds: int, rng: np.random.Generator, horizontal_norm: float = 1.0
+) -> np.ndarray:
+    """(worlds, 4) the action of ``motion`` in each world: fingers open, a horizontal direction per world
+    (of norm ``horizontal_norm`` for ``side`` and ``up-side``)."""
     angle = rng.uniform(0.0, 2.0 * np.pi, size=worlds)
-    horizontal = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    horizontal = horizontal_norm * np.stack([np.cos(angle), np.sin(angle)], axis=1)
     action = np.broadcast_to(STILL_OPEN, (worlds, 4)).copy()
     if motion == "up":
         action[:, 2] = 1.0
     elif motion == "side":
         action[:, :2] = horizontal
     elif motion == "up-side":
-        action[:, :2] = UP_SIDE[1] * horizontal
-        action[:, 2] = UP_SIDE[0]
+        action[:, :2] = horizontal
+        action[:, 2] = UP_SIDE
     elif motion != "still":
         raise ValueError(f"unknown motion {motion!r}; expected one of {', '.join(MOTIONS)}")
     return action.astype(np.float32)
 
 
 def release_schedule(
-    env: FetchManipulateVectorEnv, still: int, motion: str, steps: int, gap: float, seed: int
+    env: FetchManipulateVectorEnv,
+    still: int,
+    motion: str,
+    steps: int,
+    gap: float,
+    seed: int,
+    horizontal_norm: float = 1.0,
 ) -> dict[str, float]:
     """One schedule over every world of ``env``: ``still`` steps arm still and fingers open, then ``steps``
-    of ``motion``; the shares in the stack of three (after the still steps, at the end, ever) and the
-    released block's median distance from its place (m), over the worlds that got a raised start."""
+    of ``motion`` (sideways at ``horizontal_norm``); the shares in the stack of three (after the still
+    steps, at the end, ever) and the released block's median distance from its place (m), over the worlds
+    that got a raised start."""
     placed, goals, held, target = held_over_goals(env, "stack_held", seed, ON_TABLE_Z, True, gap)
     obs = env.set_goals(goals)
     in_goal = [(obs["achieved_goal"] == goals).all(axis=1)]
@@ -74,7 +88,7 @@ def release_schedule(
         obs, *_ = env.step(hold)
         in_goal.append((obs["achieved_goal"] == goals).all(axis=1))
     after_still = in_goal[-1]
-    move = motion_actions(motion, env.num_envs, np.random.default_rng(seed + 1))
+    move = motion_actions(motion, env.num_envs, np.random.default_rng(seed + 1), horizontal_norm)
     for _ in range(steps):
         obs, *_ = env.step(move)
         in_goal.append((obs["achieved_goal"] == goals).all(axis=1))
@@ -105,7 +119,7 @@ def markdown(report: dict[str, Any]) -> str:
         "| motion after letting go | " + " | ".join(f"{k} still steps" for k in still) + " |",
         "|---|" + "---:|" * len(still),
     ]
-    for motion in report["motions"]:
+    for motion in report["schedules"]:
         cells = [f"{report['results'][f'{motion}/{k}']['end']:.3f}" for k in still]
         lines.append(f"| {motion} | " + " | ".join(cells) + " |")
     lines += [
@@ -131,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--still", type=int, nargs="+", default=[0, 1, 2, 3, 5], help="still steps to try")
     parser.add_argument("--steps", type=int, default=12, help="steps of the motion after the still steps")
     parser.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=MOTIONS)
+    parser.add_argument(
+        "--horizontal", type=float, nargs="+", default=[1.0], help="horizontal norms of side and up-side"
+    )
     parser.add_argument("--gap", type=float, default=0.02, help="trainer.starts.stack_held_under_gap (m)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("probe_out/release_probe"))
@@ -139,18 +156,25 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--worlds must be at least 1, got {args.worlds}")
     if min(args.still) < 0 or args.steps < 0:
         parser.error(f"--still and --steps must be 0 or more, got {args.still} and {args.steps}")
+    if min(args.horizontal) < 0.0 or max(args.horizontal) > 1.0:
+        parser.error(f"--horizontal norms must lie in [0, 1] (the action's range), got {args.horizontal}")
     if args.gap <= 0.0:
         parser.error(f"--gap must be above 0 (a start not yet perceived as the stack), got {args.gap}")
     env = FetchManipulateVectorEnv(args.worlds, n_blocks=3, num_threads=1, on_table_z=ON_TABLE_Z)
+    schedules = [
+        (motion if norm == 1.0 or motion in ("still", "up") else f"{motion}@{norm:g}", motion, norm)
+        for motion in args.motions
+        for norm in (args.horizontal if motion in ("side", "up-side") else [1.0])
+    ]
     results: dict[str, Any] = {}
     try:
-        for motion in args.motions:
+        for name, motion, norm in schedules:
             for still in args.still:
                 began = time.perf_counter()
-                r = release_schedule(env, still, motion, args.steps, args.gap, args.seed)
-                results[f"{motion}/{still}"] = r
+                r = release_schedule(env, still, motion, args.steps, args.gap, args.seed, norm)
+                results[f"{name}/{still}"] = r
                 print(
-                    f"{motion}, {still} still steps: end {r['end']:.2f}, ever {r['ever']:.2f} "
+                    f"{name}, {still} still steps: end {r['end']:.2f}, ever {r['ever']:.2f} "
                     f"({time.perf_counter() - began:.0f} s)",
                     flush=True,
                 )
@@ -164,6 +188,8 @@ def main(argv: list[str] | None = None) -> int:
         "still": args.still,
         "steps": args.steps,
         "motions": args.motions,
+        "horizontal": args.horizontal,
+        "schedules": [name for name, _, _ in schedules],
         "gap": args.gap,
         "seed": args.seed,
         "results": results,

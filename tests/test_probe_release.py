@@ -50,8 +50,19 @@ def test_motions_open_the_fingers_and_move_as_named() -> None:
         and (actions["side"][:, 2] == 0).all()
     )
     assert np.allclose(actions["up-side"][:, 2], 0.8)
+    slow = probe_release.motion_actions("up-side", 5, rng, horizontal_norm=0.25)
+    assert np.allclose(np.linalg.norm(slow[:, :2], axis=1), 0.25)
     with pytest.raises(ValueError, match="unknown motion 'twist'"):
         probe_release.motion_actions("twist", 5, rng)
+
+
+def test_each_horizontal_norm_is_a_schedule_of_its_own(tmp_path: Path) -> None:
+    out = tmp_path / "norms"
+    argv = ["--worlds", "2", "--still", "1", "--steps", "1", "--horizontal", "0.5", "1", "--out", str(out)]
+    assert probe_release.main(argv) == 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["schedules"] == ["still", "up", "side@0.5", "side", "up-side@0.5", "up-side"]
+    assert len(report["results"]) == 6 and "| up-side@0.5 | " in out.with_suffix(".md").read_text()
 
 
 def test_the_report_holds_every_schedule(tmp_path: Path) -> None:
@@ -61,6 +72,7 @@ def test_the_report_holds_every_schedule(tmp_path: Path) -> None:
     assert probe_release.main(argv) == 0
     report = json.loads(out.with_suffix(".json").read_text())
     assert sorted(report["results"]) == ["side/0", "side/2", "up/0", "up/2"]
+    assert report["schedules"] == ["up", "side"]
     text = out.with_suffix(".md").read_text()
     assert "| up | " in text and "| side/2 | 2 |" in text
 
@@ -71,6 +83,7 @@ def test_the_report_holds_every_schedule(tmp_path: Path) -> None:
         (["--worlds", "0"], "--worlds must be at least 1, got 0"),
         (["--still", "-1"], "--still and --steps must be 0 or more"),
         (["--gap", "0"], "--gap must be above 0"),
+        (["--horizontal", "1.5"], "--horizontal norms must lie in [0, 1]"),
     ],
 )
 def test_bad_arguments_are_refused(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
