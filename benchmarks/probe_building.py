@@ -101,8 +101,8 @@ def held_over_goals(
 
 
 def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], steps: int) -> dict[str, Any]:
-    """``steps`` steps of ``act`` from ``obs``; returns (K, T+1, D) configurations, (K, T+1, O) observations
-    and (K, T, 4) actions."""
+    """``steps`` steps of ``act`` from ``obs`` (0 or more); returns (K, T+1, D) configurations, (K, T+1, O)
+    observations and (K, T, 4) actions."""
     configs, observations, actions = [obs["achieved_goal"]], [obs["observation"]], []
     for _ in range(steps):
         actions.append(act(obs["observation"], obs["achieved_goal"], obs["desired_goal"]))
@@ -112,7 +112,7 @@ def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], st
     return {
         "configs": np.stack(configs, axis=1),
         "observations": np.stack(observations, axis=1),
-        "actions": np.stack(actions, axis=1),
+        "actions": np.stack(actions, axis=1) if actions else np.zeros((env.num_envs, 0, 4), np.float32),
     }
 
 

@@ -492,13 +492,16 @@ def write_report(
     script: str,
     argv: list[str] | None,
     fields: dict[str, Any],
-    runs: list[dict[str, Any]],
+    runs: list[dict[str, Any]] | None,
     out: Path,
     markdown: Callable[[dict[str, Any]], str],
 ) -> None:
-    """``out``.json and ``out``.md of a probe: the command that ran it, this commit, ``fields``, the runs."""
+    """``out``.json and ``out``.md of a probe: the command that ran it, this commit, ``fields``, the runs
+    (None: a probe of no run, whose ``fields`` hold its results)."""
     command = f"python benchmarks/{script} " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = {"command": command, "commit": git_commit(), **fields, "runs": runs}
+    report = {"command": command.strip(), "commit": git_commit(), **fields}
+    if runs is not None:
+        report["runs"] = runs
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
     out.with_suffix(".md").write_text(markdown(report))

@@ -27,8 +27,6 @@ physics is the one the runs train in (one thread, the authors' ``on_table`` thre
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -38,8 +36,8 @@ import numpy as np
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import block_positions
 from hme.semantics.layout import ON_TABLE_Z
-from probe_building import STILL_OPEN, held_over_goals
-from probe_grasp import git_commit
+from probe_building import STILL_OPEN, held_over_goals, roll
+from probe_grasp import write_report
 
 MOTIONS = ("still", "up", "side", "up-side")
 """The ways the arm moves after the still steps, fingers open (see the module docstring)."""
@@ -82,24 +80,19 @@ def release_schedule(
     that got a raised start."""
     placed, goals, held, target = held_over_goals(env, "stack_held", seed, ON_TABLE_Z, True, gap)
     obs = env.set_goals(goals)
-    in_goal = [(obs["achieved_goal"] == goals).all(axis=1)]
     hold = np.broadcast_to(STILL_OPEN, (env.num_envs, 4)).copy()
-    for _ in range(still):
-        obs, *_ = env.step(hold)
-        in_goal.append((obs["achieved_goal"] == goals).all(axis=1))
-    after_still = in_goal[-1]
     move = motion_actions(motion, env.num_envs, np.random.default_rng(seed + 1), horizontal_norm)
-    for _ in range(steps):
-        obs, *_ = env.step(move)
-        in_goal.append((obs["achieved_goal"] == goals).all(axis=1))
+    schedule = iter([hold] * still + [move] * steps)
+    trajectory = roll(env, lambda *_: next(schedule), obs, still + steps)
+    in_goal = (trajectory["configs"] == goals[:, None]).all(axis=2)  # (K, T+1)
     rows = np.arange(env.num_envs)
-    moved = np.linalg.norm(block_positions(obs["observation"], env.n_blocks)[rows, held] - target, axis=1)
-    ever = np.stack(in_goal, axis=1).any(axis=1)
+    final = block_positions(trajectory["observations"][:, -1], env.n_blocks)
+    moved = np.linalg.norm(final[rows, held] - target, axis=1)
     return {
         "worlds": int(placed.sum()),
-        "after_still": float(after_still[placed].mean()),
-        "end": float(in_goal[-1][placed].mean()),
-        "ever": float(ever[placed].mean()),
+        "after_still": float(in_goal[placed, still].mean()),
+        "end": float(in_goal[placed, -1].mean()),
+        "ever": float(in_goal[placed].any(axis=1).mean()),
         "median_offset_m": float(np.median(moved[placed])),
     }
 
@@ -180,10 +173,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
     finally:
         env.close()
-    command = "python benchmarks/probe_release.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    report = {
-        "command": command.strip(),
-        "commit": git_commit(),
+    fields = {
         "worlds": args.worlds,
         "still": args.still,
         "steps": args.steps,
@@ -194,10 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "results": results,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(report, indent=2) + "\n")
-    args.out.with_suffix(".md").write_text(markdown(report))
-    print(f"wrote {args.out.with_suffix('.md')}")
+    write_report("probe_release.py", argv, fields, None, args.out, markdown)
     return 0
 
 

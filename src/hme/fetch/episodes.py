@@ -374,9 +374,8 @@ class EpisodeRunner:
                     ] * rows.size
                 building = self._build_goal[rows]
                 if building.any():
-                    goal_keys = list(goal_keys)
-                    for i in np.flatnonzero(building).tolist():
-                        goal_keys[i] = int(self._build_key[rows[i]])
+                    drawn = np.asarray(goal_keys, dtype=np.int64)
+                    goal_keys = np.where(building, self._build_key[rows], drawn).tolist()
                     self._build_goal[rows] = False
                 at_frontier: dict[int, Hashable] = {}
                 if social is not None and phase is not None:
