@@ -44,6 +44,7 @@ from hme.fetch.starts import (
     STACK_HELD,
     StartSampler,
     StartsConfig,
+    build_blocks,
     build_targets,
 )
 from hme.goals.evaluation import CLASS_NAMES, classify_codes, evaluation_classes
@@ -363,7 +364,62 @@ def test_the_build_target_of_a_raised_start_is_what_opening_the_fingers_builds()
     assert (targets == obs["achieved_goal"]).all()
 
 
-def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memory() -> None:
+def test_stack_build_goals_share_the_build_uniform_and_leave_the_rest_of_the_draw_as_it_was() -> None:
+    """A share stack_build_goals of the stack starts gets a build goal, from the same uniform as the held-over
+    starts' (one per world, drawn once either option is on); types, blocks and stacks are as without it."""
+    config = {"stack_held": 0.3, "stack": 0.3, "held": 0.2, "stack_of_two": 1.0}  # a free block each
+    clear = np.ones((4000, 3), dtype=bool)
+    plain = StartSampler(StartsConfig(**config), 3, np.random.default_rng(8)).draw(clear)
+    held_over = StartSampler(StartsConfig(**config, build_goals=0.4), 3, np.random.default_rng(8))
+    both = StartSampler(
+        StartsConfig(**config, build_goals=0.4, stack_build_goals=0.6), 3, np.random.default_rng(8)
+    )
+    first, draw = held_over.draw(clear), both.draw(clear)
+    for name in ("kinds", "held_blocks", "orders", "under_grip"):
+        assert (getattr(draw, name) == getattr(plain, name)).all(), name
+    assert held_over.rng.bit_generator.state == both.rng.bit_generator.state  # the same one uniform
+    stacks = draw.kinds == STACK
+    assert (draw.build_goal[~stacks] == first.build_goal[~stacks]).all()
+    assert abs(draw.build_goal[stacks].mean() - 0.6) < 0.05  # +-4 sd of 1200 draws
+    assert both.metrics()["starts/build_goals"] == draw.build_goal.sum()
+
+
+def test_the_build_target_of_a_stack_start_puts_the_free_block_on_its_stack() -> None:
+    """3 blocks, stacks of two: the target is a stack of three, the free block on the stack's top."""
+    config = StartsConfig(stack=1.0, stack_of_two=1.0, stack_build_goals=1.0)
+    env, draw, obs, _ = _arranged(3, 16, config, seed=6)
+    assert (draw.kinds == STACK).all() and draw.build_goal.all()
+    moved = build_blocks(draw, obs["observation"], 3)
+    assert ((moved >= 0) & (moved != draw.orders[:, 0]) & (moved != draw.orders[:, 1])).all()
+    targets = build_targets(draw, obs["observation"], 3, env.on_table_z)
+    assert (classify_codes(pack_configurations(targets, check=False), 3) == CLASS_NAMES.index("S3")).all()
+    lay = env.layout
+    for k in range(16):
+        assert targets[k, lay.above_index(int(moved[k]), int(draw.orders[k, 1]))] == 1
+    env.close()
+
+
+def test_a_stack_of_every_block_has_no_build_target() -> None:
+    draw = StartSampler(
+        StartsConfig(stack=1.0, stack_of_two=0.5, stack_build_goals=1.0), 3, np.random.default_rng(2)
+    ).draw(np.ones((400, 3), dtype=bool))
+    full = (draw.orders >= 0).all(axis=1)
+    assert full.any() and (~full).any()
+    assert not draw.build_goal[full].any() and draw.build_goal[~full].all()
+    observation = np.zeros((400, 64))
+    assert (build_blocks(draw, observation, 3)[full] == -1).all()
+
+
+@pytest.mark.parametrize(
+    ("config", "builds"),
+    [
+        ({"stack_held": 0.5, "pair_held": 0.5, "build_goals": 0.5}, {STACK_HELD: "S3", PAIR_HELD: "P3"}),
+        ({"stack": 1.0, "stack_of_two": 1.0, "stack_build_goals": 0.5}, {STACK: "S3"}),
+    ],
+)
+def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memory(
+    config: dict[str, float], builds: dict[int, str]
+) -> None:
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
     from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
@@ -373,9 +429,7 @@ def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memor
     memory = GoalMemory(known.shape[1])
     memory.add_reached(pack_configurations(known).tolist(), known)
     env = FetchManipulateVectorEnv(32, n_blocks=3, num_threads=1)
-    sampler = StartSampler(
-        StartsConfig(stack_held=0.5, pair_held=0.5, build_goals=0.5), 3, np.random.default_rng(3)
-    )
+    sampler = StartSampler(StartsConfig(**config), 3, np.random.default_rng(3))
     runner = EpisodeRunner(env, 2, 2, PlannerSettings("direct", 0.0, 5, 10), "always", starts=sampler)
     still = lambda obs, achieved, goal: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
     batches: list = []
@@ -384,11 +438,10 @@ def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memor
     built = classify_codes(goals, 3)
     kinds = batches[0].start
     from_memory = goals == pack_configurations(known)[0]
-    assert (
-        from_memory
-        | ((kinds == STACK_HELD) & (built == CLASS_NAMES.index("S3")))
-        | ((kinds == PAIR_HELD) & (built == CLASS_NAMES.index("P3")))
-    ).all()
+    pursued = from_memory.copy()
+    for kind, name in builds.items():
+        pursued |= (kinds == kind) & (built == CLASS_NAMES.index(name))
+    assert pursued.all()
     assert (~from_memory).sum() == sampler.metrics()["starts/build_goals"] > 0 and from_memory.any()
     env.close()
 
@@ -595,6 +648,15 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
             r"starts\.pair_held=0\.0",
         ),
         (["trainer.starts.build_goals=1.5"], r"build_goals"),
+        (
+            ["trainer.starts.stack_build_goals=0.5"],
+            r"stack_build_goals=0\.5 sets the goals of starts that are never drawn: starts\.stack=0\.0",
+        ),
+        (
+            ["trainer.starts.stack=0.5", "trainer.starts.stack_build_goals=0.5"],
+            r"stack_build_goals=0\.5 needs stacks shorter than every block .*n_blocks=2 .*heights \[2\]",
+        ),
+        (["trainer.starts.stack_build_goals=-0.5"], r"stack_build_goals"),
         (["trainer.starts.grasp_heights=[0.0,0.12]"], r"grasp height 0\.12 m is outside \[0, 0\.1\]"),
         (["trainer.starts.grasp_heights=[-0.01]"], r"grasp height -0\.01 m is outside"),
         (["trainer.starts.grasp_heights=[]"], r"grasp_heights"),

@@ -240,8 +240,8 @@ class EpisodeRunner:
         starts: the training start distribution (:mod:`hme.fetch.starts`), applied to every reset
             world; None: every reset is coplanar (the paper). A world that starts an episode without a
             reset keeps the start type of the episode before. A start drawn with a build goal
-            (``starts.build_goals``) pursues what one release builds from it instead of a goal from the
-            memory (a social episode pursues the partner's goal still).
+            (``starts.build_goals``, ``starts.stack_build_goals``) pursues what it builds from it instead of a
+            goal from the memory (a social episode pursues the partner's goal still).
     """
 
     def __init__(

@@ -45,7 +45,8 @@ pre-built stack. ``trainer.starts`` offers those start types, which exclude each
 
 With ``build_goals`` a share of the stack_held and pair_held starts pursues what one release builds from
 them (:func:`build_targets`: the held block put on the stack, or on the pair) instead of a goal drawn from
-the goal memory.
+the goal memory; with ``stack_build_goals`` a share of the stack starts pursues the stack one block taller
+(the free block nearest the stack's top put on it: a grasp, a lift, a carry and a release).
 
 Evaluation always starts coplanar. With every probability 0 (the default) nothing is
 drawn, so every run keeps its rows. ``goals_from`` says whether configurations reached in episodes of a
@@ -142,6 +143,13 @@ class StartsConfig(BaseModel):
         "release builds from them (the held block put on the stack, or on the pair) instead of a goal drawn "
         "from the goal memory (0: every goal is drawn from the memory, the paper's).",
     )
+    stack_build_goals: float = Field(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        description="Share of stack starts whose episode pursues the stack one block taller (the free block "
+        "nearest the stack's top put on it) instead of a goal drawn from the goal memory (0: the paper's).",
+    )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,
@@ -188,7 +196,17 @@ class StartsConfig(BaseModel):
                 f"starts.stack_held={self.stack_held}, starts.pair_held={self.pair_held} (one must be "
                 "above 0)"
             )
+        if self.stack_build_goals > 0.0 and self.stack == 0.0:
+            raise ValueError(
+                f"starts.stack_build_goals={self.stack_build_goals} sets the goals of starts that are never "
+                f"drawn: starts.stack={self.stack} (must be above 0)"
+            )
         return self
+
+    @property
+    def builds(self) -> bool:
+        """Whether some starts get a build goal (only then is its uniform drawn)."""
+        return self.build_goals > 0.0 or self.stack_build_goals > 0.0
 
     @property
     def enabled(self) -> bool:
@@ -231,6 +249,20 @@ class StartsConfig(BaseModel):
                     f"starts.{name}={share} needs n_blocks >= 3 (two blocks and a held one), got "
                     f"n_blocks={n_blocks}"
                 )
+        if self.stack_build_goals > 0.0 and min(self.stack_heights(n_blocks)) >= n_blocks:
+            raise ValueError(
+                f"starts.stack_build_goals={self.stack_build_goals} needs stacks shorter than every block "
+                f"(a free block to put on top); with n_blocks={n_blocks} every stack uses them all "
+                f"(heights {sorted(self.stack_heights(n_blocks))})"
+            )
+
+    def stack_heights(self, n_blocks: int) -> set[int]:
+        """The heights a stack start can have with ``n_blocks`` blocks."""
+        limit = self.height_limit(n_blocks)
+        heights = {2} if self.stack_of_two > 0.0 or limit == 2 else set()
+        if self.stack_of_two < 1.0:
+            heights.update(range(3, limit + 1))
+        return heights or {2}
 
 
 class StartSamplerState(TypedDict, total=False):
@@ -267,8 +299,8 @@ class StartDraw:
     under_grip: np.ndarray
     """(n,) bool: stack_held starts whose stack is built right below the held block."""
     build_goal: np.ndarray
-    """(n,) bool: stack_held and pair_held starts whose episode pursues what one release builds from them
-    (:func:`build_targets`)."""
+    """(n,) bool: stack_held and pair_held starts whose episode pursues what one release builds from them,
+    and stack starts whose episode pursues their stack one block taller (:func:`build_targets`)."""
 
 
 class StartSampler:
@@ -276,8 +308,8 @@ class StartSampler:
 
     Every call draws the same amount per world whatever comes out (one uniform for the type, N for the
     held block, one for the height of a stack or of a grasp start's grip, N for the stack's blocks, and
-    one more uniform for the build goal where ``build_goals`` is above 0), so the stream's position
-    depends only on how many worlds were reset.
+    one more uniform for the build goal where ``build_goals`` or ``stack_build_goals`` is above 0), so the
+    stream's position depends only on how many worlds were reset.
     """
 
     def __init__(self, config: StartsConfig, n_blocks: int, rng: np.random.Generator) -> None:
@@ -387,11 +419,16 @@ class StartSampler:
         levels = np.asarray(c.grasp_heights)
         level = np.minimum((height_u * levels.size).astype(np.int64), levels.size - 1)
         grip_heights = np.where(kinds == GRASP, levels[level], 0.0)
-        # the build goal: a uniform of its own, drawn only where the option is on (the stream is as before
-        # with it off); the held-over starts that fell back to held ones have nothing to build
+        # the build goal: a uniform of its own, drawn only where an option is on (the stream is as before
+        # with them off); the held-over starts that fell back to held ones, and stacks of every block, have
+        # nothing to build
         build_goal = np.zeros(n, dtype=bool)
-        if c.build_goals > 0.0:
-            build_goal = np.isin(kinds, (STACK_HELD, PAIR_HELD)) & (self.rng.random(n) < c.build_goals)
+        if c.builds:
+            build_u = self.rng.random(n)
+            taller = (kinds == STACK) & (height < blocks)
+            build_goal = (np.isin(kinds, (STACK_HELD, PAIR_HELD)) & (build_u < c.build_goals)) | (
+                taller & (build_u < c.stack_build_goals)
+            )
         self.counts += np.bincount(kinds, minlength=self.counts.size)
         self.lowered += int(lowered.sum())
         self.crowded += int(crowded.sum()) + int(unstacked.sum()) + int(blocked.sum())
@@ -451,7 +488,7 @@ class StartSampler:
         out["starts/lowered"] = self.lowered
         if any(drawn.values()):
             out["starts/crowded"] = self.crowded
-        if self.config.build_goals > 0.0:
+        if self.config.builds:
             out["starts/build_goals"] = self.build_goals
         return out
 
@@ -474,29 +511,51 @@ class StartSampler:
         self.build_goals = int(state.get("build_goals", 0))
 
 
-def build_positions(draw: StartDraw, observation: np.ndarray, n_blocks: int) -> np.ndarray:
-    """(n, N, 3) block centres with each stack_held (pair_held) start's held block put on top of its stack
-    (on its pair, at the pair's middle), the other blocks where ``observation`` ((n, O), the arranged
-    starts) has them; other starts: their blocks as they are."""
-    n = observation.shape[0]
+def _centres(observation: np.ndarray, n_blocks: int) -> np.ndarray:
+    """(n, N, 3) block centres of the observations ``observation`` ((n, O))."""
     columns = BODY_DIM + BLOCK_DIM * np.arange(n_blocks)[:, None] + np.arange(3)
-    positions = np.asarray(observation, dtype=np.float64)[:, columns]
-    rows = np.arange(n)
+    return np.asarray(observation, dtype=np.float64)[:, columns]
+
+
+def build_blocks(draw: StartDraw, observation: np.ndarray, n_blocks: int) -> np.ndarray:
+    """(n,) the block one build puts on top from each start: the held block of a stack_held (pair_held)
+    start, the free block nearest (along the table) the top of a stack start's stack, -1 elsewhere (and for
+    stacks of every block)."""
+    positions = _centres(observation, n_blocks)
+    rows = np.arange(observation.shape[0])
+    top = draw.orders[rows, np.maximum((draw.orders >= 0).sum(axis=1) - 1, 0)]
+    in_stack = np.zeros((rows.size, n_blocks), dtype=bool)
+    in_stack[np.nonzero(draw.orders >= 0)[0], draw.orders[draw.orders >= 0]] = True
+    along = np.linalg.norm(positions[..., :2] - positions[rows, np.maximum(top, 0), None, :2], axis=-1)
+    nearest = np.where(in_stack, np.inf, along).argmin(axis=1)
+    stacked = (draw.kinds == STACK) & ~in_stack.all(axis=1)
+    return np.where(
+        np.isin(draw.kinds, (STACK_HELD, PAIR_HELD)), draw.held_blocks, np.where(stacked, nearest, -1)
+    )
+
+
+def build_positions(draw: StartDraw, observation: np.ndarray, n_blocks: int) -> np.ndarray:
+    """(n, N, 3) block centres with the block of :func:`build_blocks` put on top of its start's stack (on
+    a pair_held start's pair, at the pair's middle), the other blocks where ``observation`` ((n, O), the
+    arranged starts) has them; other starts: their blocks as they are."""
+    positions = _centres(observation, n_blocks)
+    rows = np.arange(observation.shape[0])
     top = draw.orders[rows, np.maximum((draw.orders >= 0).sum(axis=1) - 1, 0)]
     under = np.where(
         (draw.kinds == PAIR_HELD)[:, None],
         positions[rows[:, None], np.maximum(draw.pairs, 0)].mean(axis=1),
         positions[rows, np.maximum(top, 0)],
     )
-    builds = np.isin(draw.kinds, (STACK_HELD, PAIR_HELD))
-    held = np.maximum(draw.held_blocks, 0)
-    positions[rows[builds], held[builds]] = under[builds] + np.array([0.0, 0.0, 2.0 * BLOCK_HALF_SIZE])
+    moved = build_blocks(draw, observation, n_blocks)
+    builds = moved >= 0
+    positions[rows[builds], moved[builds]] = under[builds] + np.array([0.0, 0.0, 2.0 * BLOCK_HALF_SIZE])
     return positions
 
 
 def build_targets(draw: StartDraw, observation: np.ndarray, n_blocks: int, on_table_z: float) -> np.ndarray:
     """(n, D) int8: the configurations of :func:`build_positions`, perceived with ``on_table_z``: what one
-    release builds from each stack_held (pair_held) start (the build goal, ``build_goals``)."""
+    release builds from each stack_held (pair_held) start (the build goal, ``build_goals``), and one grasp,
+    carry and release from each stack start (``stack_build_goals``)."""
     return configurations_from_positions(build_positions(draw, observation, n_blocks), on_table_z)
 
 
@@ -512,6 +571,7 @@ __all__ = [
     "StartDraw",
     "StartSampler",
     "StartsConfig",
+    "build_blocks",
     "build_positions",
     "build_targets",
 ]
