@@ -12,6 +12,9 @@ one goal per rollout directly, without the planner, for the run's evaluation hor
   (``trainer.starts.stack_held_under_gap``: not yet the stack of three);
 * **pair_held** starts (``trainer.starts.pair_held``: two blocks side by side, the third one held), towards
   the pyramid with the held block on both;
+* with ``--stack``, **stack** starts too (``trainer.starts.stack`` with stacks of two: the third block on
+  the table), towards the stack of three with the free block on top (a grasp, a lift, a carry and a
+  release away: ``trainer.starts.stack_build_goals``; no coplanar rows of their own);
 * **coplanar** starts (the evaluation's), towards the same goals.
 
 A goal is the configuration of the start's blocks with the held block put on the stack (on the pair), so
@@ -42,7 +45,15 @@ import torch
 
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import block_positions, held_blocks
-from hme.fetch.starts import PAIR_HELD, STACK_HELD, StartSampler, StartsConfig, build_positions
+from hme.fetch.starts import (
+    PAIR_HELD,
+    STACK,
+    STACK_HELD,
+    StartSampler,
+    StartsConfig,
+    build_blocks,
+    build_positions,
+)
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.semantics.layout import configurations_from_positions
@@ -58,8 +69,9 @@ from probe_grasp import (
     write_report,
 )
 
-BUILDS = {"stack_held": ("S3", STACK_HELD), "pair_held": ("P3", PAIR_HELD)}
-"""Each start type with a block held over others: the class one release builds from it, and its id."""
+BUILDS = {"stack_held": ("S3", STACK_HELD), "pair_held": ("P3", PAIR_HELD), "stack": ("S3", STACK)}
+"""Each start type probed: the class one build (a release from a held-over start; a grasp, a carry and a
+release from a stack start) makes from it, and its id."""
 POLICIES = ("deterministic", "stochastic")
 TRACE_STEPS = (0, 1, 2, 3, 5, 8, 12, 20)
 """Steps shown by ``--trace`` (and the last one)."""
@@ -80,9 +92,9 @@ def held_over_goals(
     under_gap: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Reset ``env`` and arrange ``start`` starts (stack_held ones right over their stack with ``under``,
-    ``under_gap`` m above it if given); returns (K,) whether each world got one (not a held fallback), (K, D)
-    its goal (its blocks with the held one put on top), (K,) the held block and (K, 3) where the goal puts
-    the held block's centre."""
+    ``under_gap`` m above it if given; stack ones two high); returns (K,) whether each world got one (not a
+    held fallback), (K, D) its goal (its blocks with the held one, or the free one, put on top), (K,) that
+    block and (K, 3) where the goal puts its centre."""
     k, n_blocks = env.num_envs, env.n_blocks
     env.reset(seed=seed)
     over = under and start == "stack_held"
@@ -90,14 +102,17 @@ def held_over_goals(
         **{start: 1.0},
         stack_held_under=1.0 if over else 0.0,
         stack_held_under_gap=under_gap if over else None,
+        stack_of_two=1.0,
     )
     sampler = StartSampler(config, n_blocks, np.random.default_rng(seed))
     draw, obs = sampler.start(env, np.arange(k))
     placed = draw.kinds == BUILDS[start][1]
     target = build_positions(draw, obs["observation"], n_blocks)
     goals = configurations_from_positions(target, on_table_z)
-    rows = np.arange(k)
-    return placed, goals, draw.held_blocks, target[rows, draw.held_blocks]
+    moved = np.where(
+        draw.held_blocks >= 0, draw.held_blocks, build_blocks(draw, obs["observation"], n_blocks)
+    )
+    return placed, goals, moved, target[np.arange(k), moved]
 
 
 def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], steps: int) -> dict[str, Any]:
@@ -220,7 +235,10 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         try:
             for policy in POLICIES:
                 for start, (class_name, _) in BUILDS.items():
-                    for from_start in (start, "coplanar"):
+                    if start == "stack" and not args.stack:
+                        continue
+                    # coplanar starts towards a stack start's goals: the stack_held rows' coplanar->S3
+                    for from_start in (start,) if start == "stack" else (start, "coplanar"):
                         began = time.perf_counter()
                         placed, goals, held, target = held_over_goals(
                             env, start, args.seed, on_table_z, args.under, args.under_gap
@@ -284,6 +302,12 @@ def markdown(report: dict[str, Any]) -> str:
                 else "."
             )
             if report["under"]
+            else ""
+        )
+        + (
+            " stack rows (--stack): a stack of two and the third block on the table, its goal that block put "
+            "on the stack (a grasp, a lift, a carry and a release away)."
+            if report.get("stack")
             else ""
         )
         + (
@@ -352,8 +376,8 @@ def markdown(report: dict[str, Any]) -> str:
                 continue
             lines += [
                 f"Trace, {key}: at each step, the share of worlds whose gripper command opens, the share "
-                "holding the block, the held block's median height above and distance from where the goal "
-                "puts it (cm).",
+                "holding the block, the block's median height above and distance from where the goal "
+                "puts it (cm; the held block, or a stack start's free block).",
                 "",
                 *table_header(["step"], ["opening", "held", "height", "distance"]),
                 *(
@@ -389,6 +413,9 @@ def main(argv: list[str] | None = None) -> int:
         "open) before the policy takes over",
     )
     parser.add_argument(
+        "--stack", action="store_true", help="probe stack starts too (a stack of two, the third block free)"
+    )
+    parser.add_argument(
         "--trace", action="store_true", help="follow the rollouts from held-over starts step by step"
     )
     args = parser.parse_args(argv)
@@ -406,6 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         "under": args.under,
         "under_gap": args.under_gap,
         "released": args.released,
+        "stack": args.stack,
     }
     write_report("probe_building.py", argv, fields, runs, args.out, markdown)
     return 0
