@@ -84,6 +84,7 @@ REPORTED = {  # run: the warnings its rows give (docs/learner.md, "When the crit
     "fetch_learning/learners2_tiny_s0": ["epoch 14: the critic breaks down", "epoch 27: the critic diverges"],
     "fetch_lifting/b3_from_h128_s1": ["epoch 7: the critic breaks down"],
     "fetch_lifting/b3_stackpair_gap_s0": ["epoch 12: the critic breaks down"],
+    "fetch_lifting/b3_stackpair_gap_build_s0": ["epoch 26: the critic breaks down"],
     "fetch_lifting/below_held_future_s2": ["epoch 116: the critic breaks down"],
     "fetch_lifting/below_stratified_s0": [
         "epoch 52: the critic diverges",
