@@ -82,15 +82,16 @@ RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 REPORTED = {  # run: the warnings its rows give (docs/learner.md, "When the critic diverges")
     "fetch_learning/ablation_gamma_099_s0": ["epoch 24: the critic diverges"],
     "fetch_learning/learners2_tiny_s0": ["epoch 14: the critic breaks down", "epoch 27: the critic diverges"],
-    "fetch_lifting/b3_from_h128_s1": ["epoch 7: the critic breaks down"],
-    "fetch_lifting/b3_stackpair_gap_s0": ["epoch 12: the critic breaks down"],
+    "fetch_lifting/b3_from_h128_s1": ["epoch 6: the critic breaks down"],
+    "fetch_lifting/b3_stackpair_gap_s0": ["epoch 11: the critic breaks down"],
+    "fetch_lifting/b3_stackpair_gap_build_full_s0": ["epoch 12: the critic breaks down"],
     "fetch_lifting/b3_stackpair_gap_build_s0": ["epoch 26: the critic breaks down"],
     "fetch_lifting/below_held_future_s2": ["epoch 116: the critic breaks down"],
     "fetch_lifting/below_stratified_s0": [
         "epoch 52: the critic diverges",
         "epoch 57: the critic breaks down",
     ],
-    "fetch_lifting/decstr_s0": ["epoch 69: the critic breaks down"],
+    "fetch_lifting/decstr_s0": ["epoch 68: the critic breaks down"],
     "fetch_social_3blocks/individual/seed1": [
         "epoch 8: the critic diverges",
         "epoch 8: the critic breaks down",
@@ -133,7 +134,7 @@ def test_a_non_finite_loss_is_reported_and_the_history_survives_a_checkpoint() -
     resumed = CriticWatch()
     resumed.load_state_dict(watch.state_dict())
     assert resumed.losses == watch.losses
-    assert resumed.check(11, {"loss/critic": 50.0}, 1.0, "") == []  # 9.1x the median 5.5
+    assert resumed.check(11, {"loss/critic": 30.0}, 1.0, "") == []  # 5.5x the median 5.5, under 6x
     (warning,) = resumed.check(12, {"loss/critic": math.nan}, 1.0, "")
     assert warning == (
         "epoch 12: the critic breaks down: its loss is nan; see docs/learner.md, 'When the critic diverges'"

@@ -7,8 +7,8 @@ Two signs, each reported once per run:
   sequence allows (the runaway case);
 * **a critic-loss jump**: the epoch's mean critic loss exceeds ``LOSS_JUMP`` times the median of the
   run's earlier epochs (after ``MIN_EPOCHS`` of them), which also catches a breakdown whose Q stays under
-  the bound. In the recorded runs that learn, no epoch's loss is above 3.9x that median; in the six that
-  broke down, the jump was 10.9x to millions.
+  the bound. In the recorded runs that learn, no epoch's loss is above 3.9x that median; in the nine that
+  broke down, the first epoch above 6x was 6.7x to 56x that median, and the losses went on to 10x or more.
 
 The watch only reads the losses: it draws no random numbers and adds no metric. Its history is part of
 the trainer's checkpoint, so a resumed run keeps the median of all its epochs.
@@ -21,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
-LOSS_JUMP = 10.0
-"""An epoch's critic loss this many times the median of the earlier epochs' is a breakdown."""
+LOSS_JUMP = 6.0
+"""An epoch's critic loss this many times the median of the earlier epochs' is a breakdown (1.5x the largest
+ratio of a recorded run that learns, 3.9x; at 10x, a 3-block run whose loss rose from a median of 16.5 to 162,
+its coplanar success collapsing, passed unreported)."""
 
 MIN_EPOCHS = 5
 """Earlier epochs needed before the loss jump is tested (the first epochs' losses still settle; a 3-block run
