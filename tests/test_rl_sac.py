@@ -253,3 +253,28 @@ def test_action_gap_is_deterministic_and_leaves_the_noise_stream_alone() -> None
     assert agent.action_gap(probe, n_random=8, seed=3) == first
     assert set(first) == {"q/action_gap", "q/random_std", "q/probe"}
     assert first["q/random_std"] > 0
+
+
+def test_td_errors_are_what_the_next_update_minimises_and_leave_the_noise_stream_alone() -> None:
+    batch = _configuration_batches(1)[0]
+    agent = _gnn_agent(0)
+    for warm in _configuration_batches(3, seed=1):  # a critic and a target that differ
+        agent.update(warm)
+    state = agent.generator.get_state()
+    rows = agent.td_errors(batch, seed=5)
+    assert torch.equal(agent.generator.get_state(), state)
+    assert {name: value.shape for name, value in rows.items()} == {
+        name: (64,) for name in ("target", "q1", "q2", "squared_error")
+    }
+    np.testing.assert_allclose(
+        rows["squared_error"],
+        (rows["q1"] - rows["target"]) ** 2 + (rows["q2"] - rows["target"]) ** 2,
+        rtol=1e-5,
+    )
+    again = agent.td_errors(batch, seed=5)
+    assert all(np.array_equal(rows[name], again[name]) for name in rows)
+    # the update's a' comes from the agent's generator: drawn from the same seed, its loss is their mean
+    agent.generator.manual_seed(5)
+    loss = agent.update(batch)["loss/critic"]
+    assert loss == pytest.approx(float(rows["squared_error"].mean()), rel=1e-5)
+    assert loss > 0

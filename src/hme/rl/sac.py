@@ -283,14 +283,8 @@ class SACAgent:
     def update_tensors(self, b: TensorBatch, shard: Shard | None = None) -> dict[str, float]:
         """One SAC update on a batch already on the device; with ``shard``, this learner's part of a
         data-parallel update (every learner then applies the same summed gradients)."""
-        alpha = self.log_alpha.detach().exp() if (self.config.auto_alpha or self.config.alpha > 0) else 0.0
-
-        with torch.no_grad():
-            next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
-            next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, self.generator, shard)
-            q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
-            next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
-            target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
+        alpha = self._alpha_tensor()
+        target, next_policy = self._soft_target(b, alpha, self.generator, shard)
 
         q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
         critic_loss = (q1 - target).pow(2).mean() + (q2 - target).pow(2).mean()
@@ -350,6 +344,42 @@ class SACAgent:
         if self.updates % self.config.target_update_interval == 0:
             self.update_target()
         return metrics
+
+    def _alpha_tensor(self) -> torch.Tensor | float:
+        """The entropy weight of the losses (no gradient; 0.0 when there is none)."""
+        return self.log_alpha.detach().exp() if (self.config.auto_alpha or self.config.alpha > 0) else 0.0
+
+    @torch.no_grad()
+    def _soft_target(
+        self,
+        b: TensorBatch,
+        alpha: torch.Tensor | float,
+        generator: torch.Generator | None,
+        shard: Shard | None = None,
+    ) -> tuple[torch.Tensor, NextPolicy]:
+        """(B,) critic target ``r + gamma (min Q'(s', a') - alpha log pi(a' | s'))``, a' drawn from
+        ``generator``, and what it drew."""
+        next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
+        next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, generator, shard)
+        q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
+        next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
+        target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
+        return target, next_policy
+
+    @torch.no_grad()
+    def td_errors(self, batch: TransitionBatch, seed: int = 0) -> dict[str, np.ndarray]:
+        """Per row of ``batch``, what the next update's critic loss is made of: the target, Q1 and Q2 of
+        the stored action, and the squared errors summed over both critics (``loss/critic`` is their
+        mean). Draws a' from its own generator (``seed``), so the agent's noise stream is untouched."""
+        b = self.to_tensors(batch)
+        generator = torch.Generator(device=self.device).manual_seed(int(seed))
+        target, _ = self._soft_target(b, self._alpha_tensor(), generator)
+        q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
+        squared = (q1 - target).pow(2) + (q2 - target).pow(2)
+        return {
+            name: value.cpu().numpy()
+            for name, value in (("target", target), ("q1", q1), ("q2", q2), ("squared_error", squared))
+        }
 
     @staticmethod
     def _backward(loss: torch.Tensor, shard: Shard | None) -> None:
