@@ -140,3 +140,12 @@ def test_a_non_finite_loss_is_reported_and_the_history_survives_a_checkpoint() -
         "epoch 12: the critic breaks down: its loss is nan; see docs/learner.md, 'When the critic diverges'"
     )
     assert resumed.check(13, {"loss/critic": 1e6}, 1.0, "") == []  # once per run
+
+
+def test_the_fetch_agent_is_given_its_rewards_maximum_for_the_clip() -> None:
+    trainer = _trainer(["trainer.sac.clip_target=true", "trainer.her.reward=sparse"])
+    try:
+        assert trainer.agent.config.clip_target
+        assert trainer.agent.max_reward == trainer.sampler.max_reward == 1.0
+    finally:
+        trainer.close()

@@ -278,3 +278,34 @@ def test_td_errors_are_what_the_next_update_minimises_and_leave_the_noise_stream
     loss = agent.update(batch)["loss/critic"]
     assert loss == pytest.approx(float(rows["squared_error"].mean()), rel=1e-5)
     assert loss > 0
+
+
+def test_clip_target_needs_the_highest_reward() -> None:
+    nets = build_actor_critic(
+        NetworkConfig(kind="gnn", hidden=32), obs_dim=OBS_DIM, goal_dim=GOAL_DIM, action_dim=4, seed=0
+    )
+    with pytest.raises(ValueError, match=r"sac\.clip_target needs the highest reward of one step"):
+        SACAgent(nets, SACConfig(clip_target=True), RunningNormalizer(OBS_DIM))
+
+
+def test_a_clipped_target_stops_at_the_largest_return_and_leaves_the_rest() -> None:
+    """With a ceiling under the batch's rewards (the highest reward declared 0.01, gamma 0.99, no entropy
+    bonus: a ceiling of 1), the rows above it are clipped to it and the others keep their target."""
+    batch = _configuration_batches(1)[0]
+    assert batch.reward.max() >= 2
+    targets = {}
+    for clip in (False, True):
+        nets = build_actor_critic(
+            NetworkConfig(kind="gnn", hidden=32), obs_dim=OBS_DIM, goal_dim=GOAL_DIM, action_dim=4, seed=0
+        )
+        normalizer = RunningNormalizer(OBS_DIM)
+        normalizer.update(np.random.default_rng(9).normal(size=(100, OBS_DIM)))
+        config = SACConfig(batch_size=64, alpha=0.0, clip_target=clip)
+        agent = SACAgent(nets, config, normalizer, seed=0, max_reward=0.01)
+        assert agent.largest_return(0.01) == pytest.approx(1.0)
+        targets[clip] = agent.td_errors(batch, seed=1)["target"]
+        agent.update(batch)  # the update takes the same target
+    above = targets[False] > 1.0
+    assert above.any() and (~above).any()
+    np.testing.assert_allclose(targets[True][above], 1.0, rtol=1e-6)
+    np.testing.assert_array_equal(targets[True][~above], targets[False][~above])

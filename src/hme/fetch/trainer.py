@@ -53,7 +53,7 @@ from hme.fetch.starts import COPLANAR, START_NAMES, StartSampler, StartsConfig
 from hme.partners.registry import PartnerSetup, build_partner
 from hme.rl.config import HERConfig, NetworkConfig, NormalizerConfig, ReplayConfig, SACConfig
 from hme.rl.critic_watch import CriticWatch
-from hme.rl.her import goal_statistics
+from hme.rl.her import configuration_max_reward, goal_statistics
 from hme.seeding import FetchStream, stream_rng
 from hme.semantics.layout import ON_TABLE_Z, check_on_table_z
 from hme.train.trainer import (
@@ -295,7 +295,10 @@ def build_agent(
             target_update_interval=sac.target_update_interval,
         )
         auxiliaries.append(vds_auxiliary(ensemble, lr=sac.lr_critic))
-    agent = SACAgent(networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919)
+    max_reward = configuration_max_reward(s.n_blocks, s.her.reward)
+    agent = SACAgent(
+        networks, sac, normalizer, auxiliaries=auxiliaries, seed=config.seed + 7919, max_reward=max_reward
+    )
     return agent, competence, ensemble
 
 

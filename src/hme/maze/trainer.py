@@ -154,6 +154,7 @@ class MazeTrainer:
         networks = build_actor_critic(
             c.network, obs_dim=6, goal_dim=2, action_dim=2, seed=int(torch_seeds[0])
         )
+        reward = DistanceReward(c.train_success_distance)
         #: the agent's normaliser of the (x, y) goals (a maze agent always has one)
         self._goal_normalizer = RunningNormalizer(2, eps=c.normalizer.eps, clip=c.normalizer.clip)
         self.agent = SACAgent(
@@ -162,6 +163,7 @@ class MazeTrainer:
             RunningNormalizer(6, eps=c.normalizer.eps, clip=c.normalizer.clip),
             self._goal_normalizer,
             seed=int(torch_seeds[1]),
+            max_reward=max(reward.success, reward.failure),
         )
         self.replay = RolloutReplay(
             c.replay.capacity_transitions,
@@ -171,7 +173,7 @@ class MazeTrainer:
             action_dim=2,
             achieved_dtype=np.float32,
         )
-        self.sampler = FutureRelabeler(DistanceReward(c.train_success_distance), c.her.strategy, c.her.k)
+        self.sampler = FutureRelabeler(reward, c.her.strategy, c.her.k)
         self.graph: SemanticGraph[int] = SemanticGraph()
         self.memory = GoalMemory(
             goal_dim=2, dtype=np.float32, initial_capacity=max(64, self.layout.num_cells)

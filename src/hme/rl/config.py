@@ -91,6 +91,11 @@ class SACConfig(_Strict):
         1, ge=1, description="soft-update the target critics every this many updates (authors' code: 2)"
     )
     batch_size: int = Field(256, ge=1, description="transitions per update (per learner)")
+    clip_target: bool = Field(
+        False,
+        description="clip the critic target at the largest return any reward sequence allows "
+        "(hme.rl.sac.largest_return; departure from the paper and the authors' code, which do not clip)",
+    )
     device: str = Field("cpu", pattern=r"^(cpu|cuda(:\d+)?)$", description="torch device: cpu or cuda[:k]")
 
 

@@ -148,6 +148,8 @@ class SACAgent:
         goal_normalizer: normaliser of vector goals, or None for configurations.
         auxiliaries: extra networks trained in every update.
         seed: seeds the action noise (a torch Generator on the device).
+        max_reward: the highest reward of one step; needed by ``config.clip_target`` (the target's
+            ceiling is :meth:`largest_return` of it).
     """
 
     def __init__(
@@ -158,8 +160,14 @@ class SACAgent:
         goal_normalizer: RunningNormalizer | None = None,
         auxiliaries: Sequence[AuxiliaryLoss] = (),
         seed: int = 0,
+        max_reward: float | None = None,
     ) -> None:
+        if config.clip_target and max_reward is None:
+            raise ValueError(
+                "sac.clip_target needs the highest reward of one step: pass max_reward to SACAgent"
+            )
         self.config = config
+        self.max_reward = max_reward
         self.device = torch.device(config.device)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError(
@@ -358,12 +366,14 @@ class SACAgent:
         shard: Shard | None = None,
     ) -> tuple[torch.Tensor, NextPolicy]:
         """(B,) critic target ``r + gamma (min Q'(s', a') - alpha log pi(a' | s'))``, a' drawn from
-        ``generator``, and what it drew."""
+        ``generator``, and what it drew. With ``clip_target``, no target is above the largest return."""
         next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
         next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, generator, shard)
         q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
         next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
         target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
+        if self.config.clip_target:
+            target = target.clamp(max=self.largest_return(float(self.max_reward)))  # type: ignore[arg-type]
         return target, next_policy
 
     @torch.no_grad()
