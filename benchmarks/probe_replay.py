@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -177,10 +178,19 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Probe every run given; write the JSON and the Markdown tables."""
-    parser = probe_parser(__doc__, "replay_probe")
-    parser.add_argument("--batches", type=int, default=200, help="batches drawn per draw")
+def run_batch_probe(
+    script: str,
+    doc: str,
+    out: str,
+    batches: int,
+    probe_run: Callable[[Path, argparse.Namespace], dict[str, Any]],
+    markdown: Callable[[dict[str, Any]], str],
+    argv: list[str] | None,
+) -> int:
+    """The main of a probe that draws batches from each run's replay: the run directories, ``--batches``
+    (``batches`` by default), ``--batch-size``, ``--seed`` and ``--out``; writes its JSON and Markdown."""
+    parser = probe_parser(doc, out)
+    parser.add_argument("--batches", type=int, default=batches, help="batches drawn per run and draw")
     parser.add_argument("--batch-size", type=int, default=0, help="transitions per batch (0: the run's)")
     args = parser.parse_args(argv)
     if args.batches < 1:
@@ -189,9 +199,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--batch-size must be 0 (the run's) or positive, got {args.batch_size}")
     torch.set_num_threads(1)
     runs = [probe_run(run_dir, args) for run_dir in args.run_dirs]
-    fields = {"seed": args.seed, "batches": args.batches}
-    write_report("probe_replay.py", argv, fields, runs, args.out, markdown)
+    write_report(script, argv, {"seed": args.seed, "batches": args.batches}, runs, args.out, markdown)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Probe every run given; write the JSON and the Markdown tables."""
+    return run_batch_probe("probe_replay.py", __doc__, "replay_probe", 200, probe_run, markdown, argv)
 
 
 if __name__ == "__main__":

@@ -22,11 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from hme.goals.evaluation import class_names
-from probe_grasp import loaded_copy, metrics_row, probe_parser, run_identity, table_header, write_report
-from probe_replay import class_ids
+from probe_grasp import loaded_copy, metrics_row, run_identity, table_header
+from probe_replay import class_ids, run_batch_probe
 
 STEPS = ("reached", "kept", "lost", "away")
 """What a transition's step does to its relabelled goal."""
@@ -172,18 +171,7 @@ def markdown(report: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Probe every run given; write the JSON and the Markdown tables."""
-    parser = probe_parser(__doc__, "td_probe")
-    parser.add_argument("--batches", type=int, default=50, help="batches drawn per run")
-    parser.add_argument("--batch-size", type=int, default=0, help="transitions per batch (0: the run's)")
-    args = parser.parse_args(argv)
-    if args.batches < 1:
-        parser.error(f"--batches must be at least 1, got {args.batches}")
-    if args.batch_size < 0:
-        parser.error(f"--batch-size must be 0 (the run's) or positive, got {args.batch_size}")
-    torch.set_num_threads(1)
-    runs = [probe_run(run_dir, args) for run_dir in args.run_dirs]
-    write_report("probe_td.py", argv, {"seed": args.seed, "batches": args.batches}, runs, args.out, markdown)
-    return 0
+    return run_batch_probe("probe_td.py", __doc__, "td_probe", 50, probe_run, markdown, argv)
 
 
 if __name__ == "__main__":
