@@ -77,8 +77,6 @@ def td_by_group(trainer: Any, batches: int, batch_size: int, seed: int) -> dict[
     rng = np.random.default_rng(seed)
     by_class: dict[str, np.ndarray] = {}
     by_pair: dict[str, np.ndarray] = {}
-    loss_sum = 0.0
-    rows = 0
     for index in range(batches):
         batch = trainer.sampler.sample(trainer.replay, batch_size, rng)
         td = trainer.agent.td_errors(batch, seed=seed + index)
@@ -96,11 +94,10 @@ def td_by_group(trainer: Any, batches: int, batch_size: int, seed: int) -> dict[
         ):
             for name, value in grouped(keys, columns, labels).items():
                 totals[name] = totals.get(name, 0) + value
-        loss_sum += float(columns["squared_error"].sum())
-        rows += len(batch.reward)
+    loss_sum = float(by_class["squared_error"].sum())
     return {
         "largest_return": bound,
-        "loss": loss_sum / rows,
+        "loss": loss_sum / float(by_class["rows"].sum()),
         "by_class": summary(by_class, classes, loss_sum),
         "by_class_and_step": summary(by_pair, pairs, loss_sum),
     }

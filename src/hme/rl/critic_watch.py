@@ -8,7 +8,7 @@ Two signs, each reported once per run:
 * **a critic-loss jump**: the epoch's mean critic loss exceeds ``LOSS_JUMP`` times the median of the
   run's earlier epochs (after ``MIN_EPOCHS`` of them), which also catches a breakdown whose Q stays under
   the bound. In the recorded runs that learn, no epoch's loss is above 3.9x that median; in the nine that
-  broke down, the first epoch above 6x was 6.7x to 56x that median, and the losses went on to 10x or more.
+  broke down, the first epoch above 6x was 6.7x to 56x that median.
 
 The watch only reads the losses: it draws no random numbers and adds no metric. Its history is part of
 the trainer's checkpoint, so a resumed run keeps the median of all its epochs.
