@@ -9,7 +9,9 @@ and the squared errors of both critics (``loss/critic`` is their batch mean). Th
 of the relabelled goal and by what the step does to it: *reached* (satisfied after the step, not before),
 *kept* (before and after), *lost* (before, not after) and *away* (neither). Per group: its rows and share
 of the batch, the mean squared error, its share of the loss, the mean target and min(Q1, Q2), the share of
-targets above :func:`hme.rl.sac.largest_return` (a return no reward sequence allows), and the mean reward.
+bootstrapped targets above :func:`hme.rl.sac.largest_return` (a return no reward sequence allows; taken
+before ``sac.clip_target`` caps them, so on a clipped run it is the share the clip binds on), and the mean
+reward.
 Comparing a run's checkpoints before and after its critic broke down tells which transitions the error
 grew on. Writes ``PREFIX.json`` and ``PREFIX.md``.
 """
@@ -84,7 +86,7 @@ def td_by_group(trainer: Any, batches: int, batch_size: int, seed: int) -> dict[
             "squared_error": td["squared_error"].astype(np.float64),
             "target": td["target"].astype(np.float64),
             "q": np.minimum(td["q1"], td["q2"]).astype(np.float64),
-            "above_bound": (td["target"] > bound).astype(np.float64),
+            "above_bound": (td["bootstrap"] > bound).astype(np.float64),
             "reward": batch.reward.astype(np.float64),
         }
         goal_class = class_ids(batch.goal, names)
@@ -123,6 +125,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
             "row_loss_critic": float(row["loss/critic"]) if row.get("loss/critic") else None,
             "batch_size": batch_size,
             "run_draws_stratified": trainer.sampler.rollouts is not None,
+            "clip_target": bool(trainer.agent.config.clip_target),
             **result,
         }
 
@@ -137,7 +140,8 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "share: of the batch's transitions; squared error: (Q1 - y)^2 + (Q2 - y)^2 with y the next update's "
         "target (its batch mean is `loss/critic`); loss share: of the summed squared errors; target, min Q, "
-        "reward: means; above bound: the share of targets above the largest return possible. Steps: "
+        "reward: means; above bound: the share of targets above the largest return possible, before any clip "
+        "(`sac.clip_target` caps these). Steps: "
         "reached (the goal holds after the step, not before), kept (before and after), lost (before, not "
         "after), away (neither).",
     ]
@@ -149,8 +153,9 @@ def markdown(report: dict[str, Any]) -> str:
             "",
             f"Checkpoint epoch {run['checkpoint_epoch']}, {run['env_steps']} env steps; batches of "
             f"{run['batch_size']}, drawn {'stratified' if run['run_draws_stratified'] else 'uniformly'} as "
-            f"the run does; the largest return possible {run['largest_return']:.1f}. Loss over the batches "
-            f"{run['loss']:.2f} (the epoch's `loss/critic`: {row_loss}).",
+            f"the run does; the largest return possible {run['largest_return']:.1f}"
+            f"{' (the run clips its targets there)' if run.get('clip_target') else ''}. Loss over the "
+            f"batches {run['loss']:.2f} (the epoch's `loss/critic`: {row_loss}).",
             "",
         ]
         numbers = ["rows", "share", "squared error", "loss share", "target", "min Q", "above bound", "reward"]

@@ -55,6 +55,27 @@ def test_the_groups_partition_the_rows_and_the_loss(trainer: FetchTrainer) -> No
         assert sum(part["loss_share"] for part in parts) == pytest.approx(group["loss_share"])
 
 
+def test_on_a_clipped_run_above_bound_is_where_the_clip_binds(
+    trainer: FetchTrainer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With the clip on and its ceiling lowered under most targets, every target the probe reports sits
+    at or under the ceiling, and the share above it is the share of bootstrapped targets the clip cut."""
+    unclipped = probe_td.td_by_group(trainer, batches=2, batch_size=128, seed=7)
+    ceiling = float(np.median([group["target"] for group in unclipped["by_class"].values()]))
+    agent = trainer.agent
+    monkeypatch.setattr(agent, "config", agent.config.model_copy(update={"clip_target": True}))
+    monkeypatch.setattr(agent, "largest_return", lambda max_reward: ceiling)
+    clipped = probe_td.td_by_group(trainer, batches=2, batch_size=128, seed=7)
+    assert clipped["largest_return"] == ceiling
+    share = sum(g["above_bound"] * g["rows"] for g in clipped["by_class"].values()) / (2 * 128)
+    assert 0.0 < share < 1.0
+    assert all(group["target"] <= ceiling + 1e-4 for group in clipped["by_class"].values())
+    rng = np.random.default_rng(7)
+    rows = [agent.td_errors(trainer.sampler.sample(trainer.replay, 128, rng), seed=7 + i) for i in range(2)]
+    assert share == pytest.approx(float(np.mean(np.concatenate([r["bootstrap"] for r in rows]) > ceiling)))
+    assert all(np.all(r["target"] <= ceiling + 1e-4) for r in rows)
+
+
 def test_step_kinds_tell_reached_kept_lost_and_away() -> None:
     goal = np.array([[1, -1]] * 4, dtype=np.float32)
     achieved = np.array([[-1, -1], [1, -1], [1, -1], [-1, 1]], dtype=np.float32)

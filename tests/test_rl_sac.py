@@ -264,8 +264,9 @@ def test_td_errors_are_what_the_next_update_minimises_and_leave_the_noise_stream
     rows = agent.td_errors(batch, seed=5)
     assert torch.equal(agent.generator.get_state(), state)
     assert {name: value.shape for name, value in rows.items()} == {
-        name: (64,) for name in ("target", "q1", "q2", "squared_error")
+        name: (64,) for name in ("target", "bootstrap", "q1", "q2", "squared_error")
     }
+    np.testing.assert_array_equal(rows["bootstrap"], rows["target"])  # no clip: the same
     np.testing.assert_allclose(
         rows["squared_error"],
         (rows["q1"] - rows["target"]) ** 2 + (rows["q2"] - rows["target"]) ** 2,
@@ -303,7 +304,9 @@ def test_a_clipped_target_stops_at_the_largest_return_and_leaves_the_rest() -> N
         config = SACConfig(batch_size=64, alpha=0.0, clip_target=clip)
         agent = SACAgent(nets, config, normalizer, seed=0, max_reward=0.01)
         assert agent.largest_return(0.01) == pytest.approx(1.0)
-        targets[clip] = agent.td_errors(batch, seed=1)["target"]
+        rows = agent.td_errors(batch, seed=1)
+        targets[clip] = rows["target"]
+        np.testing.assert_array_equal(rows["bootstrap"], targets[False])  # before the clip: unclipped
         agent.update(batch)  # the update takes the same target
     above = targets[False] > 1.0
     assert above.any() and (~above).any()

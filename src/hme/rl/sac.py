@@ -367,29 +367,44 @@ class SACAgent:
     ) -> tuple[torch.Tensor, NextPolicy]:
         """(B,) critic target ``r + gamma (min Q'(s', a') - alpha log pi(a' | s'))``, a' drawn from
         ``generator``, and what it drew. With ``clip_target``, no target is above the largest return."""
+        target, next_policy = self._bootstrap(b, alpha, generator, shard)
+        return self._clipped(target), next_policy
+
+    @torch.no_grad()
+    def _bootstrap(
+        self,
+        b: TensorBatch,
+        alpha: torch.Tensor | float,
+        generator: torch.Generator | None,
+        shard: Shard | None = None,
+    ) -> tuple[torch.Tensor, NextPolicy]:
+        """The soft target before any clip, and what it drew."""
         next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
         next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, generator, shard)
         q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
         next_policy = NextPolicy(next_action, -alpha * next_log_prob, self.config.gamma)
-        target = b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy)
-        if self.config.clip_target:
-            target = target.clamp(max=self.largest_return(float(self.max_reward)))  # type: ignore[arg-type]
-        return target, next_policy
+        return b.reward + self.config.gamma * (torch.min(q1_next, q2_next) + next_policy.entropy), next_policy
+
+    def _clipped(self, target: torch.Tensor) -> torch.Tensor:
+        """``target`` capped at the largest return where ``clip_target`` is on, else itself."""
+        if not self.config.clip_target:
+            return target
+        return target.clamp(max=self.largest_return(float(self.max_reward)))  # type: ignore[arg-type]
 
     @torch.no_grad()
     def td_errors(self, batch: TransitionBatch, seed: int = 0) -> dict[str, np.ndarray]:
         """Per row of ``batch``, what the next update's critic loss is made of: the target, Q1 and Q2 of
         the stored action, and the squared errors summed over both critics (``loss/critic`` is their
-        mean). Draws a' from its own generator (``seed``), so the agent's noise stream is untouched."""
+        mean); ``bootstrap`` is the target before ``clip_target`` caps it (the same where it is off).
+        Draws a' from its own generator (``seed``), so the agent's noise stream is untouched."""
         b = self.to_tensors(batch)
         generator = torch.Generator(device=self.device).manual_seed(int(seed))
-        target, _ = self._soft_target(b, self._alpha_tensor(), generator)
+        bootstrap, _ = self._bootstrap(b, self._alpha_tensor(), generator)
+        target = self._clipped(bootstrap)
         q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
         squared = (q1 - target).pow(2) + (q2 - target).pow(2)
-        return {
-            name: value.cpu().numpy()
-            for name, value in (("target", target), ("q1", q1), ("q2", q2), ("squared_error", squared))
-        }
+        rows = {"target": target, "bootstrap": bootstrap, "q1": q1, "q2": q2, "squared_error": squared}
+        return {name: value.cpu().numpy() for name, value in rows.items()}
 
     @staticmethod
     def _backward(loss: torch.Tensor, shard: Shard | None) -> None:
