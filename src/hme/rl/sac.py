@@ -292,7 +292,8 @@ class SACAgent:
         """One SAC update on a batch already on the device; with ``shard``, this learner's part of a
         data-parallel update (every learner then applies the same summed gradients)."""
         alpha = self._alpha_tensor()
-        target, next_policy = self._soft_target(b, alpha, self.generator, shard)
+        bootstrap, next_policy = self._bootstrap(b, alpha, self.generator, shard)
+        target = self._clipped(bootstrap)
 
         q1, q2 = self.critic(b.obs, b.achieved, b.goal, b.action)
         critic_loss = (q1 - target).pow(2).mean() + (q2 - target).pow(2).mean()
@@ -358,19 +359,6 @@ class SACAgent:
         return self.log_alpha.detach().exp() if (self.config.auto_alpha or self.config.alpha > 0) else 0.0
 
     @torch.no_grad()
-    def _soft_target(
-        self,
-        b: TensorBatch,
-        alpha: torch.Tensor | float,
-        generator: torch.Generator | None,
-        shard: Shard | None = None,
-    ) -> tuple[torch.Tensor, NextPolicy]:
-        """(B,) critic target ``r + gamma (min Q'(s', a') - alpha log pi(a' | s'))``, a' drawn from
-        ``generator``, and what it drew. With ``clip_target``, no target is above the largest return."""
-        target, next_policy = self._bootstrap(b, alpha, generator, shard)
-        return self._clipped(target), next_policy
-
-    @torch.no_grad()
     def _bootstrap(
         self,
         b: TensorBatch,
@@ -378,7 +366,8 @@ class SACAgent:
         generator: torch.Generator | None,
         shard: Shard | None = None,
     ) -> tuple[torch.Tensor, NextPolicy]:
-        """The soft target before any clip, and what it drew."""
+        """(B,) critic target ``r + gamma (min Q'(s', a') - alpha log pi(a' | s'))`` before any clip, a'
+        drawn from ``generator``, and what it drew."""
         next_mean, next_log_std = self.actor(b.next_obs, b.next_achieved, b.goal)
         next_action, next_log_prob = tanh_gaussian_sample(next_mean, next_log_std, generator, shard)
         q1_next, q2_next = self.critic_target(b.next_obs, b.next_achieved, b.goal, next_action)
