@@ -10,6 +10,12 @@ and the last 10 evaluations, the first env step and wall time at which the 3-row
 S2 0.5 ("reaches X" in the study), the episodes ended in a stack per start type (``ended/<start>/S2``
 at the cut, a count since the run's start), the mean of ``train_sr/held/S2`` over the last 10 epochs
 and that of ``lift_rate/coplanar`` over the training epochs. A start type a run never used is left out.
+
+With ``--blocks 3`` the table is the 3-block minimum's instead (S2 reaching 0.5, S3 and P3 last-3 means
+>= 0.1, within the budget): per run, C1's last-3 mean, when S2 first reaches 0.5, the last-3 means and
+highest values of S2, S3 and P3, the stacks of three ended by start type, the highest ``loss/critic``
+against the median of the first 10 rows (a breakdown shows as a large ratio), and which parts of the
+minimum the run meets at the cut.
 """
 
 from __future__ import annotations
@@ -24,6 +30,9 @@ from hme.fetch.event_times import REACH_WINDOW, first_reach
 from learning_curves import read_run
 
 STARTS = ("coplanar", "held", "below", "grasp", "stack")
+BUILD_STARTS = ("coplanar", "stack", "stack_held", "pair_held")
+MINIMUM_3BLOCKS = {"S2 reaches": 0.5, "S3 last 3": 0.1, "P3 last 3": 0.1}
+"""The 3-block minimum of the lifting study: S2's first 3-row mean, S3's and P3's last-3 means."""
 
 
 def cut(rows: list[dict[str, float]], up_to: float) -> list[dict[str, float]]:
@@ -56,11 +65,11 @@ def reach(rows: list[dict[str, float]], name: str, threshold: float) -> str:
     return f"{hit:,} ({wall / 3600:.2f} h)"
 
 
-def stacks_by_start(rows: list[dict[str, float]]) -> str:
-    """Episodes ended in a stack by the last row, per start type the run has ('coplanar 1, held 61')."""
+def stacks_by_start(rows: list[dict[str, float]], label: str = "S2", starts: tuple[str, ...] = STARTS) -> str:
+    """Episodes ended in ``label`` by the last row, per start type the run has ('coplanar 1, held 61')."""
     counts = []
-    for start in STARTS:
-        values = column(rows, f"ended/{start}/S2")
+    for start in starts:
+        values = column(rows, f"ended/{start}/{label}")
         if np.isfinite(values).any():
             counts.append(f"{start} {int(values[np.isfinite(values)][-1])}")
     return ", ".join(counts) if counts else "-"
@@ -93,19 +102,77 @@ def table(labels: list[str], runs: list[list[dict[str, float]]]) -> list[str]:
     return lines
 
 
+def minimum_3blocks(rows: list[dict[str, float]]) -> dict[str, bool]:
+    """Which parts of the 3-block minimum the rows meet (S2 reaching 0.5; S3, P3 last 3 >= 0.1)."""
+    steps = column(rows, "env_steps")
+    return {
+        "S2 reaches": first_reach(steps, column(rows, "sr_nontrivial/S2"), MINIMUM_3BLOCKS["S2 reaches"])
+        is not None,
+        "S3 last 3": mean_of_last(column(rows, "sr_nontrivial/S3"), REACH_WINDOW)
+        >= MINIMUM_3BLOCKS["S3 last 3"],
+        "P3 last 3": mean_of_last(column(rows, "sr_nontrivial/P3"), REACH_WINDOW)
+        >= MINIMUM_3BLOCKS["P3 last 3"],
+    }
+
+
+def table_3blocks(labels: list[str], runs: list[list[dict[str, float]]]) -> list[str]:
+    """The 3-block minimum's Markdown table, one row per run."""
+    lines = [
+        "| run | env steps | C1 last 3 | S2 reaches 0.5 | S2 last 3 / highest | S3 last 3 / highest "
+        "| P3 last 3 / highest | stacks of three ended, by start | `loss/critic` highest / first-10 median "
+        "| minimum met |",
+        "|---|---:|---:|---:|---:|---:|---:|---|---:|---|",
+    ]
+    for label, rows in zip(labels, runs, strict=True):
+        measures = {name: column(rows, f"sr_nontrivial/{name}") for name in ("C1", "S2", "S3", "P3")}
+        loss = column(rows, "loss/critic")
+        loss = loss[np.isfinite(loss)]
+        ratio = f"{loss.max():.1f} / {np.median(loss[:10]):.1f}" if len(loss) else "-"
+        met = minimum_3blocks(rows)
+        verdict = (
+            "yes"
+            if all(met.values())
+            else ", ".join(f"{part} {'yes' if ok else 'no'}" for part, ok in met.items())
+        )
+        last_and_highest = [
+            f"{fmt(mean_of_last(measures[name], REACH_WINDOW))} / {fmt(float(np.nanmax(measures[name])))}"
+            for name in ("S2", "S3", "P3")
+        ]
+        c1 = fmt(mean_of_last(measures["C1"], REACH_WINDOW))
+        lines.append(
+            f"| {label} | {int(rows[-1]['env_steps']):,} | {c1} | "
+            f"{reach(rows, 'sr_nontrivial/S2', 0.5)} | {' | '.join(last_and_highest)} | "
+            f"{stacks_by_start(rows, 'S3', BUILD_STARTS)} | {ratio} | {verdict} |"
+        )
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run directories (metrics.csv)")
     parser.add_argument("--up-to", type=float, help="env-step budget (default: the shortest run's last row)")
     parser.add_argument("--label", nargs="+", help="one label per run (default: the directory's name)")
     parser.add_argument("--out", type=Path, help="also write the table here (.md)")
+    parser.add_argument(
+        "--blocks", type=int, choices=(2, 3), default=2, help="3: the 3-block minimum's table (default: 2)"
+    )
     args = parser.parse_args()
     if args.label and len(args.label) != len(args.runs):
         raise SystemExit(f"error: --label needs {len(args.runs)} labels (one per run), got {len(args.label)}")
     everything = [read_run(run) for run in args.runs]
     up_to = args.up_to if args.up_to is not None else min(rows[-1]["env_steps"] for rows in everything)
     runs = [cut(rows, up_to) for rows in everything]
-    lines = table(args.label or [run.name for run in args.runs], runs)
+    if args.blocks == 3:
+        missing = [
+            run.name for run, rows in zip(args.runs, runs, strict=True) if "sr_nontrivial/S3" not in rows[0]
+        ]
+        if missing:
+            raise SystemExit(
+                f"error: --blocks 3 needs 3-block runs; no sr_nontrivial/S3 in {', '.join(missing)}"
+            )
+    lines = (table_3blocks if args.blocks == 3 else table)(
+        args.label or [run.name for run in args.runs], runs
+    )
     print("\n".join(lines))
     if args.out:
         args.out.write_text("\n".join(lines) + "\n")

@@ -1,8 +1,10 @@
-"""benchmarks/lifting_compare.py on two recorded lifting runs: the numbers the lifting README cites at
-323 200 env steps come out of the committed rows, and bad budgets or labels are refused."""
+"""benchmarks/lifting_compare.py on recorded lifting runs: the numbers the lifting README cites at
+323 200 env steps, and the 3-block minimum's verdicts, come out of the committed rows; bad budgets, labels
+and block counts are refused."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -53,3 +55,37 @@ def test_a_budget_below_the_first_row_and_wrong_labels_are_refused(tmp_path: Pat
         [sys.executable, str(script), str(RUNS / "below_held_future_s0"), "--out", str(out)], check=True
     )
     assert "1,003,200" in out.read_text()
+
+
+def test_the_3block_minimum_is_judged_from_the_rows(tmp_path: Path) -> None:
+    """Within 1 M env steps the stack-build-goal run meets S2 and P3, not S3; its rows past that budget
+    meet all three parts."""
+    run = RUNS / "b3_stackpair_gap_build_stack_s0"
+    within = lifting_compare.cut(read_run(run), 998_400)
+    assert lifting_compare.minimum_3blocks(within) == {
+        "S2 reaches": True,
+        "S3 last 3": False,
+        "P3 last 3": True,
+    }
+    line = lifting_compare.table_3blocks(["build stack"], [within])[2].split(" | ")
+    assert line[1:7] == ["998,400", "0.933", line[3], "0.683 / 0.775", "0.017 / 0.050", "0.133 / 0.225"]
+    assert line[3].startswith("886,400 (")
+    assert line[7] == "coplanar 1, stack 13, stack_held 57, pair_held 0"
+    assert line[-1] == "S2 reaches yes, S3 last 3 no, P3 last 3 yes |"
+    extended = tmp_path / "extended"
+    extended.mkdir()
+    shutil.copy(run / "metrics_extended.csv", extended / "metrics.csv")
+    past = lifting_compare.cut(read_run(extended), 1_126_400)
+    assert all(lifting_compare.minimum_3blocks(past).values())
+    assert lifting_compare.table_3blocks(["past"], [past])[2].endswith("| yes |")
+
+
+def test_the_3block_table_refuses_a_2block_run() -> None:
+    script = ROOT / "benchmarks" / "lifting_compare.py"
+    done = subprocess.run(
+        [sys.executable, str(script), str(RUNS / "below_held_future_s0"), "--blocks", "3"],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode != 0
+    assert "--blocks 3 needs 3-block runs; no sr_nontrivial/S3 in below_held_future_s0" in done.stderr
