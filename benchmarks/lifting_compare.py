@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -175,7 +176,8 @@ def main() -> None:
     )
     print("\n".join(lines))
     if args.out:
-        args.out.write_text("\n".join(lines) + "\n")
+        command = " ".join(["python", "benchmarks/lifting_compare.py", *sys.argv[1:]])
+        args.out.write_text(f"Command: `{command}`\n\n" + "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

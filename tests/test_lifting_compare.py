@@ -89,3 +89,17 @@ def test_the_3block_table_refuses_a_2block_run() -> None:
     )
     assert done.returncode != 0
     assert "--blocks 3 needs 3-block runs; no sr_nontrivial/S3 in below_held_future_s0" in done.stderr
+
+
+def test_the_committed_3block_minimum_table_is_what_its_command_gives(tmp_path: Path) -> None:
+    """minimum_3blocks.md, which the lifting README cites for the 3-block verdicts, is regenerated from the
+    committed rows by the command in its first line."""
+    committed = (RUNS / "minimum_3blocks.md").read_text()
+    command = committed.splitlines()[0].removeprefix("Command: `").removesuffix("`").split()
+    assert command[:2] == ["python", "benchmarks/lifting_compare.py"]
+    out = tmp_path / "again.md"
+    args = list(command[2:])
+    at = args.index("--out")
+    args[at + 1] = str(out)
+    subprocess.run([sys.executable, str(ROOT / command[1]), *args], check=True, cwd=ROOT, capture_output=True)
+    assert out.read_text().splitlines()[2:] == committed.splitlines()[2:]
