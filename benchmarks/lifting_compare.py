@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import sys
 from pathlib import Path
 
@@ -176,7 +177,7 @@ def main() -> None:
     )
     print("\n".join(lines))
     if args.out:
-        command = " ".join(["python", "benchmarks/lifting_compare.py", *sys.argv[1:]])
+        command = shlex.join(["python", "benchmarks/lifting_compare.py", *sys.argv[1:]])
         args.out.write_text(f"Command: `{command}`\n\n" + "\n".join(lines) + "\n")
 
 

@@ -4,6 +4,7 @@ and block counts are refused."""
 
 from __future__ import annotations
 
+import shlex
 import shutil
 import subprocess
 import sys
@@ -95,7 +96,7 @@ def test_the_committed_3block_minimum_table_is_what_its_command_gives(tmp_path: 
     """minimum_3blocks.md, which the lifting README cites for the 3-block verdicts, is regenerated from the
     committed rows by the command in its first line."""
     committed = (RUNS / "minimum_3blocks.md").read_text()
-    command = committed.splitlines()[0].removeprefix("Command: `").removesuffix("`").split()
+    command = shlex.split(committed.splitlines()[0].removeprefix("Command: `").removesuffix("`"))
     assert command[:2] == ["python", "benchmarks/lifting_compare.py"]
     out = tmp_path / "again.md"
     args = list(command[2:])
