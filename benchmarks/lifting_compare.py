@@ -15,7 +15,7 @@ With ``--blocks 3`` the table is the 3-block minimum's instead (S2 reaching 0.5,
 >= 0.1, within the budget): per run, C1's last-3 mean, when S2 first reaches 0.5, the last-3 means and
 highest values of S2, S3 and P3, the stacks of three ended by start type, the highest ``loss/critic``
 against the median of the first 10 rows (a breakdown shows as a large ratio), and which parts of the
-minimum the run meets at the cut.
+minimum the run meets at the cut. With ``--out`` the file's first line is the command that wrote it.
 """
 
 from __future__ import annotations
@@ -35,6 +35,9 @@ STARTS = ("coplanar", "held", "below", "grasp", "stack")
 BUILD_STARTS = ("coplanar", "stack", "stack_held", "pair_held")
 MINIMUM_3BLOCKS = {"S2 reaches": 0.5, "S3 last 3": 0.1, "P3 last 3": 0.1}
 """The 3-block minimum of the lifting study: S2's first 3-row mean, S3's and P3's last-3 means."""
+BAR_TOLERANCE = 1e-9
+"""A mean equal to a bar up to float rounding meets it (success rates are multiples of 1/40, and the mean
+of 0.125, 0.075 and 0.1 is 0.1 plus or minus one ulp depending on the order)."""
 
 
 def cut(rows: list[dict[str, float]], up_to: float) -> list[dict[str, float]]:
@@ -107,13 +110,11 @@ def table(labels: list[str], runs: list[list[dict[str, float]]]) -> list[str]:
 def minimum_3blocks(rows: list[dict[str, float]]) -> dict[str, bool]:
     """Which parts of the 3-block minimum the rows meet (S2 reaching 0.5; S3, P3 last 3 >= 0.1)."""
     steps = column(rows, "env_steps")
+    bar = {part: value - BAR_TOLERANCE for part, value in MINIMUM_3BLOCKS.items()}
     return {
-        "S2 reaches": first_reach(steps, column(rows, "sr_nontrivial/S2"), MINIMUM_3BLOCKS["S2 reaches"])
-        is not None,
-        "S3 last 3": mean_of_last(column(rows, "sr_nontrivial/S3"), REACH_WINDOW)
-        >= MINIMUM_3BLOCKS["S3 last 3"],
-        "P3 last 3": mean_of_last(column(rows, "sr_nontrivial/P3"), REACH_WINDOW)
-        >= MINIMUM_3BLOCKS["P3 last 3"],
+        "S2 reaches": first_reach(steps, column(rows, "sr_nontrivial/S2"), bar["S2 reaches"]) is not None,
+        "S3 last 3": mean_of_last(column(rows, "sr_nontrivial/S3"), REACH_WINDOW) >= bar["S3 last 3"],
+        "P3 last 3": mean_of_last(column(rows, "sr_nontrivial/P3"), REACH_WINDOW) >= bar["P3 last 3"],
     }
 
 
@@ -141,9 +142,10 @@ def table_3blocks(labels: list[str], runs: list[list[dict[str, float]]]) -> list
             for name in ("S2", "S3", "P3")
         ]
         c1 = fmt(mean_of_last(measures["C1"], REACH_WINDOW))
+        s2_reach = reach(rows, "sr_nontrivial/S2", MINIMUM_3BLOCKS["S2 reaches"])
         lines.append(
-            f"| {label} | {int(rows[-1]['env_steps']):,} | {c1} | "
-            f"{reach(rows, 'sr_nontrivial/S2', 0.5)} | {' | '.join(last_and_highest)} | "
+            f"| {label} | {int(rows[-1]['env_steps']):,} | {c1} | {s2_reach} | "
+            f"{' | '.join(last_and_highest)} | "
             f"{stacks_by_start(rows, 'S3', BUILD_STARTS)} | {ratio} | {verdict} |"
         )
     return lines

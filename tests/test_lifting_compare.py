@@ -81,6 +81,24 @@ def test_the_3block_minimum_is_judged_from_the_rows(tmp_path: Path) -> None:
     assert lifting_compare.table_3blocks(["past"], [past])[2].endswith("| yes |")
 
 
+def test_a_mean_at_the_bar_meets_it_whatever_the_order_of_the_rows() -> None:
+    """0.125, 0.075, 0.1 and 0.075, 0.1, 0.125 have the mean 0.1 up to one ulp, on either side."""
+    for p3 in ((0.125, 0.075, 0.1), (0.075, 0.1, 0.125)):
+        rows = [
+            {"env_steps": float(i), "sr_nontrivial/S2": 0.5, "sr_nontrivial/S3": 0.1, "sr_nontrivial/P3": v}
+            for i, v in enumerate(p3)
+        ]
+        assert lifting_compare.minimum_3blocks(rows) == {
+            "S2 reaches": True,
+            "S3 last 3": True,
+            "P3 last 3": True,
+        }
+    rows = [
+        {"env_steps": 0.0, "sr_nontrivial/S2": 0.475, "sr_nontrivial/S3": 0.075, "sr_nontrivial/P3": 0.075}
+    ]
+    assert not any(lifting_compare.minimum_3blocks(rows).values())
+
+
 def test_the_3block_table_refuses_a_2block_run() -> None:
     script = ROOT / "benchmarks" / "lifting_compare.py"
     done = subprocess.run(
