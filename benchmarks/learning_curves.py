@@ -31,9 +31,9 @@ DEFAULT_COLUMNS = ("sr_nontrivial/C1", "sr_nontrivial/S2", "global_sr")
 THRESHOLDS = (0.5, 0.8)
 
 
-def read_run(run_dir: Path) -> list[dict[str, float]]:
-    """The rows of ``run_dir/metrics.csv`` as floats (empty cells: NaN)."""
-    path = run_dir / "metrics.csv"
+def read_run(run_dir: Path, name: str = "metrics.csv") -> list[dict[str, float]]:
+    """The rows of ``run_dir/name`` (by default the run's ``metrics.csv``) as floats (empty cells: NaN)."""
+    path = run_dir / name
     if not path.is_file():
         raise SystemExit(f"error: {path} does not exist; pass run directories written by `hme train`")
     with path.open(newline="") as handle:

@@ -16,6 +16,9 @@ With ``--blocks 3`` the table is the 3-block minimum's instead (S2 reaching 0.5,
 highest values of S2, S3 and P3, the stacks of three ended by start type, the highest ``loss/critic``
 against the median of the first 10 rows (a breakdown shows as a large ratio), and which parts of the
 minimum the run meets at the cut. With ``--out`` the file's first line is the command that wrote it.
+``--figure PATH`` (with ``--blocks 3``) draws what the minimum reads: the 3-row means of S2, S3 and P3
+against env steps, the bars and the budget; a run directory holding ``metrics_extended.csv`` (rows a run
+kept past the budget) is drawn from it, so the figure shows what came after the budget too.
 """
 
 from __future__ import annotations
@@ -26,15 +29,23 @@ import shlex
 import sys
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 
-from hme.fetch.event_times import REACH_WINDOW, first_reach
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
+
+from hme.fetch.event_times import REACH_WINDOW, first_reach, trailing_mean
 from learning_curves import read_run
 
 STARTS = ("coplanar", "held", "below", "grasp", "stack")
 BUILD_STARTS = ("coplanar", "stack", "stack_held", "pair_held")
 MINIMUM_3BLOCKS = {"S2 reaches": 0.5, "S3 last 3": 0.1, "P3 last 3": 0.1}
 """The 3-block minimum of the lifting study: S2's first 3-row mean, S3's and P3's last-3 means."""
+EXTENDED_ROWS = "metrics_extended.csv"
+"""Rows a run kept past the budget of the study it was judged in, beside its cut ``metrics.csv``."""
 BAR_TOLERANCE = 1e-9
 """A mean equal to a bar up to float rounding meets it (success rates are multiples of 1/40, and the mean
 of 0.125, 0.075 and 0.1 is 0.1 plus or minus one ulp depending on the order)."""
@@ -151,6 +162,46 @@ def table_3blocks(labels: list[str], runs: list[list[dict[str, float]]]) -> list
     return lines
 
 
+def figure_3blocks(labels: list[str], run_dirs: list[Path], budget: float, out: Path) -> Figure:
+    """One panel per measure of the 3-block minimum: each run's 3-row mean of ``sr_nontrivial/S2``, S3
+    and P3 against env steps (all its rows, ``metrics_extended.csv`` where it has one), the bar as a
+    dashed line and the budget as a dotted one; returns the figure, saved to ``out``."""
+    bars = {
+        "S2": MINIMUM_3BLOCKS["S2 reaches"],
+        "S3": MINIMUM_3BLOCKS["S3 last 3"],
+        "P3": MINIMUM_3BLOCKS["P3 last 3"],
+    }
+    runs = [
+        read_run(run, EXTENDED_ROWS if (run / EXTENDED_ROWS).is_file() else "metrics.csv") for run in run_dirs
+    ]
+    fig, axes = plt.subplots(1, len(bars), figsize=(4.4 * len(bars), 3.6), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, (name, bar) in zip(axes[0], bars.items(), strict=True):
+        for index, (label, rows) in enumerate(zip(labels, runs, strict=True)):
+            steps, values = column(rows, "env_steps"), column(rows, f"sr_nontrivial/{name}")
+            finite = np.isfinite(values)
+            ax.plot(
+                steps[finite],
+                trailing_mean(values[finite]),
+                label=label,
+                lw=1.2,
+                color=colours[index % len(colours)],
+            )
+        ax.axhline(bar, color="black", ls="--", lw=0.8)
+        ax.axvline(budget, color="black", ls=":", lw=0.8)
+        ax.set_title(f"sr_nontrivial/{name}, {REACH_WINDOW}-row mean (bar {bar:g})")
+        ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return fig
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run directories (metrics.csv)")
@@ -160,7 +211,14 @@ def main() -> None:
     parser.add_argument(
         "--blocks", type=int, choices=(2, 3), default=2, help="3: the 3-block minimum's table (default: 2)"
     )
+    parser.add_argument(
+        "--figure", type=Path, help="with --blocks 3: also draw the minimum's curves here (.png)"
+    )
     args = parser.parse_args()
+    if args.figure and args.blocks != 3:
+        raise SystemExit(
+            f"error: --figure draws the 3-block minimum's curves; it needs --blocks 3, got {args.blocks}"
+        )
     if args.label and len(args.label) != len(args.runs):
         raise SystemExit(f"error: --label needs {len(args.runs)} labels (one per run), got {len(args.label)}")
     everything = [read_run(run) for run in args.runs]
@@ -178,6 +236,9 @@ def main() -> None:
         args.label or [run.name for run in args.runs], runs
     )
     print("\n".join(lines))
+    if args.figure:
+        figure_3blocks(args.label or [run.name for run in args.runs], args.runs, up_to, args.figure)
+        print(f"figure: {args.figure}")
     if args.out:
         command = shlex.join(["python", "benchmarks/lifting_compare.py", *sys.argv[1:]])
         args.out.write_text(f"Command: `{command}`\n\n" + "\n".join(lines) + "\n")

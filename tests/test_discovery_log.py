@@ -21,7 +21,7 @@ from hme.agent.goal_memory import GoalMemory
 from hme.config.presets import resolve
 from hme.experiments.report import write_report
 from hme.fetch.discoveries import DISCOVERY_COLUMNS, SOURCES, read_discoveries
-from hme.fetch.event_times import first_reach
+from hme.fetch.event_times import first_reach, trailing_mean
 from hme.goals.evaluation import CLASS_NAMES, classify_codes
 from hme.semantics.configuration import pack_configurations
 from hme.train.run_dir import MetricsFile, RunPaths, load_checkpoint, read_metrics, write_json
@@ -359,6 +359,13 @@ def test_first_reach_uses_the_trailing_mean_of_three_finite_rows() -> None:
     assert first_reach(steps[1:], values[1:], 0.5) == 7000  # the NaN row is not a row
     assert first_reach(steps[1:], values[1:], 0.51) is None
     assert first_reach(steps, np.full(7, math.nan), 0.1) is None
+
+
+def test_trailing_mean_is_the_curve_first_reach_reads() -> None:
+    values = np.array([0.9, 0.0, 0.0, 0.6, 0.6])
+    np.testing.assert_allclose(trailing_mean(values), [0.9, 0.45, 0.3, 0.2, 0.4])
+    np.testing.assert_allclose(trailing_mean(values, window=1), values)
+    assert trailing_mean(np.zeros(0)).shape == (0,)
 
 
 SR_ROWS = {

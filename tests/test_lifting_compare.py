@@ -118,7 +118,32 @@ def test_the_committed_3block_minimum_table_is_what_its_command_gives(tmp_path: 
     assert command[:2] == ["python", "benchmarks/lifting_compare.py"]
     out = tmp_path / "again.md"
     args = list(command[2:])
-    at = args.index("--out")
-    args[at + 1] = str(out)
+    args[args.index("--out") + 1] = str(out)
+    if "--figure" in args:  # drawn into the temporary folder, not over the committed figure
+        args[args.index("--figure") + 1] = str(tmp_path / "again.png")
     subprocess.run([sys.executable, str(ROOT / command[1]), *args], check=True, cwd=ROOT, capture_output=True)
     assert out.read_text().splitlines()[2:] == committed.splitlines()[2:]
+
+
+def test_the_3block_figure_draws_the_minimum_and_needs_three_blocks(tmp_path: Path) -> None:
+    """The figure reads the extended rows where a run has them and is refused for the 2-block table."""
+    script = ROOT / "benchmarks" / "lifting_compare.py"
+    extended = RUNS / "b3_stackpair_gap_build_stack_s0"
+    assert (extended / lifting_compare.EXTENDED_ROWS).is_file()
+    figure = tmp_path / "minimum.png"
+    drawn = lifting_compare.figure_3blocks(["extended"], [extended], 998_400, figure)
+    assert figure.stat().st_size > 10_000
+    extended_rows = read_run(extended, lifting_compare.EXTENDED_ROWS)
+    assert extended_rows[-1]["env_steps"] > 998_400 >= read_run(extended)[-1]["env_steps"]
+    for ax in drawn.axes:  # S2, S3, P3: the run's line goes to its last extended row
+        (line,) = ax.get_lines()[:1]
+        assert line.get_xdata()[-1] == extended_rows[-1]["env_steps"]
+    s3 = drawn.axes[1].get_lines()[0].get_ydata()
+    assert max(s3) >= lifting_compare.MINIMUM_3BLOCKS["S3 last 3"]  # past the budget, S3 got there
+    done = subprocess.run(
+        [sys.executable, str(script), str(RUNS / "below_held_future_s0"), "--figure", str(figure)],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode != 0
+    assert "--figure draws the 3-block minimum's curves; it needs --blocks 3, got 2" in done.stderr

@@ -140,6 +140,14 @@ def run_start(record: RunRecord) -> int:
     return int(steps[0]) if len(steps) else 0
 
 
+def trailing_mean(values: np.ndarray, window: int = REACH_WINDOW) -> np.ndarray:
+    """Each row's mean of its last ``window`` rows (fewer at the start): the curve "reaches X" reads."""
+    if not len(values):
+        return np.zeros(0)
+    sums = np.convolve(values, np.ones(window))[: len(values)]  # each row's sum of its last `window` rows
+    return sums / np.minimum(np.arange(1, len(values) + 1), window)
+
+
 def first_reach(
     steps: np.ndarray, values: np.ndarray, threshold: float, window: int = REACH_WINDOW
 ) -> int | None:
@@ -149,9 +157,7 @@ def first_reach(
     steps, values = steps[finite], values[finite]
     if not len(values):
         return None
-    sums = np.convolve(values, np.ones(window))[: len(values)]  # each row's sum of its last `window` rows
-    trailing = sums / np.minimum(np.arange(1, len(values) + 1), window)
-    hits = np.flatnonzero(trailing >= threshold)
+    hits = np.flatnonzero(trailing_mean(values, window) >= threshold)
     return int(steps[hits[0]]) if len(hits) else None
 
 
