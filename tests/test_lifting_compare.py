@@ -110,10 +110,11 @@ def test_the_3block_table_refuses_a_2block_run() -> None:
     assert "--blocks 3 needs 3-block runs; no sr_nontrivial/S3 in below_held_future_s0" in done.stderr
 
 
-def test_the_committed_3block_minimum_table_is_what_its_command_gives(tmp_path: Path) -> None:
-    """minimum_3blocks.md, which the lifting README cites for the 3-block verdicts, is regenerated from the
-    committed rows by the command in its first line."""
-    committed = (RUNS / "minimum_3blocks.md").read_text()
+@pytest.mark.parametrize("name", ["minimum_3blocks.md", "minimum_3blocks_curves.md"])
+def test_the_committed_3block_minimum_table_is_what_its_command_gives(tmp_path: Path, name: str) -> None:
+    """The 3-block tables the lifting README cites for its verdicts (all runs; the runs of the figure) are
+    regenerated from the committed rows by the command in their first line."""
+    committed = (RUNS / name).read_text()
     command = shlex.split(committed.splitlines()[0].removeprefix("Command: `").removesuffix("`"))
     assert command[:2] == ["python", "benchmarks/lifting_compare.py"]
     out = tmp_path / "again.md"
