@@ -86,6 +86,47 @@ def test_relative_markdown_links_resolve(document: Path) -> None:
     assert not broken, f"{document.relative_to(ROOT)} links to missing files: {broken}"
 
 
+def _heading_anchor(heading: str) -> str:
+    """The anchor GitHub gives a Markdown heading: lower case, punctuation dropped, spaces as hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _anchors(document: Path) -> set[str]:
+    """The anchors of a document's headings (outside code blocks; a repeated heading gets -1, -2, ...)."""
+    found: set[str] = set()
+    seen: dict[str, int] = {}
+    in_code = False
+    for line in document.read_text().splitlines():
+        if line.startswith("```"):
+            in_code = not in_code
+        elif not in_code and (match := re.match(r"#{1,6}\s+(.*)", line)):
+            anchor = _heading_anchor(match.group(1))
+            found.add(f"{anchor}-{seen[anchor]}" if anchor in seen else anchor)
+            seen[anchor] = seen.get(anchor, 0) + 1
+    return found
+
+
+def test_heading_anchor_follows_github() -> None:
+    assert _heading_anchor("What the batches contain: stacks are 1–3 % of the goals") == (
+        "what-the-batches-contain-stacks-are-13--of-the-goals"
+    )
+    assert _heading_anchor("Perceived `on_table` at 0.445 m") == "perceived-on_table-at-0445-m"
+
+
+@pytest.mark.parametrize("document", _markdown_files(), ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_markdown_anchors_name_headings(document: Path) -> None:
+    """A link to ``file.md#anchor`` or ``#anchor`` lands on a heading of that file."""
+    broken = []
+    for target in LINK.findall(document.read_text()):
+        if re.match(r"[a-z][a-z0-9+.-]*:", target) or "#" not in target:
+            continue
+        path, anchor = target.split("#", 1)
+        linked = document if not path else (document.parent / path).resolve()
+        if linked.suffix == ".md" and linked.exists() and anchor not in _anchors(linked):
+            broken.append(target)
+    assert not broken, f"{document.relative_to(ROOT)} links to headings that do not exist: {broken}"
+
+
 def test_section_citations_name_existing_sections() -> None:
     sections = {name: _sections(ROOT / "docs" / f"{name}.md") for name in ("authors_code", "mazes")}
     assert {"0.3", "1.3", "5.4", "10.10", "11.2"} <= sections["authors_code"]
