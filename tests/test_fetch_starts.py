@@ -48,7 +48,7 @@ from hme.fetch.starts import (
     build_targets,
 )
 from hme.goals.evaluation import CLASS_NAMES, classify_codes, evaluation_classes
-from hme.semantics.configuration import pack_configurations
+from hme.semantics.configuration import pack_configurations, unpack_configurations
 from hme.semantics.layout import layout
 from hme.train.run_dir import read_metrics
 from hme.train.runner import run
@@ -446,6 +446,52 @@ def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memor
     env.close()
 
 
+def _first_rollout_goals(config: StartsConfig, known: np.ndarray):
+    """One rollout of 32 reset 3-block worlds with ``known`` in the goal memory: (K,) goal keys, (K,) start
+    types and the sampler."""
+    from hme.agent.goal_memory import GoalMemory
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
+
+    memory = GoalMemory(known.shape[1])
+    memory.add_reached(pack_configurations(known).tolist(), known)
+    env = FetchManipulateVectorEnv(32, n_blocks=3, num_threads=1)
+    sampler = StartSampler(config, 3, np.random.default_rng(3))
+    runner = EpisodeRunner(env, 2, 2, PlannerSettings("direct", 0.0, 5, 10), "always", starts=sampler)
+    still = lambda obs, achieved, goal: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
+    batches: list = []
+    runner.collect(1, still, memory, SemanticGraph(), np.random.default_rng(0), batches.append, Profile())
+    env.close()
+    _, goals, _ = batches[0].codes()
+    return goals, batches[0].start, sampler
+
+
+def test_build_goals_known_pursues_only_the_build_goals_the_memory_holds() -> None:
+    """With build_goals_known a build goal the memory lacks is withheld (the episode draws from the memory
+    as the others do); once the memory holds it, it is pursued as without the option."""
+    c1 = -np.ones((1, layout(3).dim), dtype=np.int8)
+    c1[0, 0] = 1  # one pair close, nothing above: C1
+    plain = StartsConfig(stack_held=0.5, pair_held=0.5, build_goals=0.5)
+    known_only = StartsConfig(stack_held=0.5, pair_held=0.5, build_goals=0.5, build_goals_known=True)
+    goals, _, sampler = _first_rollout_goals(plain, c1)
+    built = goals != pack_configurations(c1)[0]
+    assert built.sum() == sampler.build_goals > 0
+    assert "starts/build_goals_withheld" not in sampler.metrics()
+
+    goals_known, _, withholding = _first_rollout_goals(known_only, c1)
+    assert (goals_known == pack_configurations(c1)[0]).all()  # every build goal withheld
+    assert withholding.metrics()["starts/build_goals_withheld"] == withholding.build_goals == built.sum()
+
+    targets = unpack_configurations(np.unique(goals[built]), 3)  # the same draws, their goals now known
+    memory_rows = np.concatenate([c1, targets])
+    goals_all_known, _, pursuing = _first_rollout_goals(known_only, memory_rows)
+    assert (goals_all_known[built] == goals[built]).all()
+    assert pursuing.metrics()["starts/build_goals_withheld"] == 0
+    state = withholding.state_dict()
+    pursuing.load_state_dict(state)
+    assert pursuing.build_goals_withheld == built.sum()
+
+
 def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
     sampler = StartSampler(StartsConfig(stack_held=1.0), 3, np.random.default_rng(0))
     draw = sampler.draw(np.zeros((20, 3), dtype=bool))
@@ -648,6 +694,11 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
             r"starts\.pair_held=0\.0",
         ),
         (["trainer.starts.build_goals=1.5"], r"build_goals"),
+        (
+            ["trainer.starts.build_goals_known=true"],
+            r"build_goals_known=True restricts build goals that are never drawn: starts\.build_goals=0\.0, "
+            r"starts\.stack_build_goals=0\.0",
+        ),
         (
             ["trainer.starts.stack_build_goals=0.5"],
             r"stack_build_goals=0\.5 sets the goals of starts that are never drawn: starts\.stack=0\.0",

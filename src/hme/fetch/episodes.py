@@ -241,7 +241,8 @@ class EpisodeRunner:
             world; None: every reset is coplanar (the paper). A world that starts an episode without a
             reset keeps the start type of the episode before. A start drawn with a build goal
             (``starts.build_goals``, ``starts.stack_build_goals``) pursues what it builds from it instead of a
-            goal from the memory (a social episode pursues the partner's goal still).
+            goal from the memory (a social episode pursues the partner's goal still); with
+            ``starts.build_goals_known`` only where the memory holds that goal.
     """
 
     def __init__(
@@ -374,6 +375,9 @@ class EpisodeRunner:
                     ] * rows.size
                 building = self._build_goal[rows]
                 if building.any():
+                    assert self.starts is not None  # only its draws set build goals
+                    known = memory.contains(self._build_key[rows])
+                    building = self.starts.pursued_build_goals(building, known)
                     drawn = np.asarray(goal_keys, dtype=np.int64)
                     goal_keys = np.where(building, self._build_key[rows], drawn).tolist()
                     self._build_goal[rows] = False

@@ -150,6 +150,12 @@ class StartsConfig(BaseModel):
         description="Share of stack starts whose episode pursues the stack one block taller (the free block "
         "nearest the stack's top put on it) instead of a goal drawn from the goal memory (0: the paper's).",
     )
+    build_goals_known: bool = Field(
+        False,
+        description="Pursue a build goal only when its configuration is already in the goal memory "
+        "(reached, or given by a partner); otherwise the episode's goal is drawn from the memory as without "
+        "build goals (False: every drawn build goal is pursued).",
+    )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,
@@ -200,6 +206,12 @@ class StartsConfig(BaseModel):
             raise ValueError(
                 f"starts.stack_build_goals={self.stack_build_goals} sets the goals of starts that are never "
                 f"drawn: starts.stack={self.stack} (must be above 0)"
+            )
+        if self.build_goals_known and not self.builds:
+            raise ValueError(
+                "starts.build_goals_known=True restricts build goals that are never drawn: "
+                f"starts.build_goals={self.build_goals}, starts.stack_build_goals={self.stack_build_goals} "
+                "(one must be above 0)"
             )
         return self
 
@@ -267,14 +279,15 @@ class StartsConfig(BaseModel):
 
 class StartSamplerState(TypedDict, total=False):
     """The sampler's checkpoint state: its generator's state, the start counts, ``lowered``, ``crowded``
-    (absent from checkpoints written before below starts existed) and ``build_goals`` (absent before build
-    goals existed)."""
+    (absent from checkpoints written before below starts existed), ``build_goals`` (absent before build
+    goals existed) and ``build_goals_withheld`` (absent before ``build_goals_known`` existed)."""
 
     rng: Mapping[str, Any]
     counts: np.ndarray
     lowered: int
     crowded: int
     build_goals: int
+    build_goals_withheld: int
 
 
 @dataclass(frozen=True)
@@ -325,7 +338,18 @@ class StartSampler:
         stack_held (pair_held) starts made held ones because no block was clear of the gripper (had room
         beside it)."""
         self.build_goals = 0
-        """Starts drawn with a build goal (their episode pursues it unless it is social)."""
+        """Starts drawn with a build goal (their episode pursues it unless it is social, or withheld)."""
+        self.build_goals_withheld = 0
+        """Build goals not pursued because the goal memory did not hold them (``build_goals_known``)."""
+
+    def pursued_build_goals(self, building: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """Which of the starting episodes drawn with a build goal (``building``) pursue it: all of them, or
+        with ``build_goals_known`` those whose goal the memory holds (``known``); counts the others."""
+        if not self.config.build_goals_known:
+            return building
+        pursued = building & known
+        self.build_goals_withheld += int(building.sum() - pursued.sum())
+        return pursued
 
     def draw(
         self,
@@ -490,6 +514,8 @@ class StartSampler:
             out["starts/crowded"] = self.crowded
         if self.config.builds:
             out["starts/build_goals"] = self.build_goals
+        if self.config.build_goals_known:
+            out["starts/build_goals_withheld"] = self.build_goals_withheld
         return out
 
     def state_dict(self) -> StartSamplerState:
@@ -499,6 +525,7 @@ class StartSampler:
             "lowered": self.lowered,
             "crowded": self.crowded,
             "build_goals": self.build_goals,
+            "build_goals_withheld": self.build_goals_withheld,
         }
 
     def load_state_dict(self, state: StartSamplerState) -> None:
@@ -509,6 +536,7 @@ class StartSampler:
         self.lowered = int(state["lowered"])
         self.crowded = int(state.get("crowded", 0))
         self.build_goals = int(state.get("build_goals", 0))
+        self.build_goals_withheld = int(state.get("build_goals_withheld", 0))
 
 
 def _centres(observation: np.ndarray, n_blocks: int) -> np.ndarray:
