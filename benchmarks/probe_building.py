@@ -30,21 +30,27 @@ then takes over towards the same goal, and "end goal" says whether it leaves the
 Where the policy takes over from a stack_held start (released or not), the twin critic's min(Q1, Q2) is
 read for the policy's deterministic action, for staying still (no motion, fingers open), for rising (full
 upward motion, fingers open) and for 16 uniform random actions (no physics stepped, no training random
-number drawn). Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
+number drawn). With ``--paths DRAWS``, the training planner is asked for DRAWS paths per world from each
+start's configuration to its goal (the run's semantic graph and planner settings): training pursues such a
+goal along them, so where a path has stepping stones the goal's rollout does not start from the start
+itself, as the probe's direct rollouts do. Writes ``PREFIX.json`` and ``PREFIX.md``. Three blocks.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Hashable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from hme.agent.semantic_graph import SemanticGraph
 from hme.envs.vector import FetchManipulateVectorEnv
 from hme.fetch.diagnostics import block_positions, held_blocks
+from hme.fetch.episodes import PlannerSettings, plan_paths
 from hme.fetch.starts import (
     PAIR_HELD,
     STACK,
@@ -113,6 +119,26 @@ def held_over_goals(
         draw.held_blocks >= 0, draw.held_blocks, build_blocks(draw, obs["observation"], n_blocks)
     )
     return placed, goals, moved, target[np.arange(k), moved]
+
+
+def planned_lengths(
+    graph: SemanticGraph[Hashable],
+    settings: PlannerSettings,
+    start_configs: np.ndarray,
+    goals: np.ndarray,
+    draws: int,
+    seed: int,
+) -> dict[int, float]:
+    """Shares of the training planner's paths (``draws`` per world, with ``graph`` and ``settings``) from
+    each start configuration to its goal, by number of sub-goals: 1 is the goal itself, more go through
+    stepping stones first, so that the goal's rollout starts where the last of them left the world."""
+    starts = pack_configurations(start_configs, check=False).tolist()
+    targets = pack_configurations(goals, check=False).tolist()
+    rng = np.random.default_rng(seed)
+    lengths = np.array(
+        [len(path) for _ in range(draws) for path in plan_paths(starts, targets, graph, settings, rng)]
+    )
+    return {int(n): float((lengths == n).mean()) for n in np.unique(lengths)}
 
 
 def roll(env: FetchManipulateVectorEnv, act: Any, obs: dict[str, np.ndarray], steps: int) -> dict[str, Any]:
@@ -232,7 +258,23 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         acts = {"deterministic": trainer.act_deterministic, "stochastic": trainer.act}
         env = FetchManipulateVectorEnv(args.rollouts, n_blocks=3, num_threads=1, on_table_z=on_table_z)
         results: dict[str, Any] = {}
+        paths: dict[str, dict[int, float]] = {}
         try:
+            for start, (class_name, _) in BUILDS.items() if args.paths else ():
+                if start == "stack" and not args.stack:
+                    continue
+                placed, goals, _, _ = held_over_goals(
+                    env, start, args.seed, on_table_z, args.under, args.under_gap
+                )
+                start_configs = env.set_goals(goals)["achieved_goal"]
+                paths[f"{start}->{class_name}"] = planned_lengths(
+                    trainer.graph,
+                    trainer.runner.settings,
+                    start_configs[placed],
+                    goals[placed],
+                    args.paths,
+                    args.seed,
+                )
             for policy in POLICIES:
                 for start, (class_name, _) in BUILDS.items():
                     if start == "stack" and not args.stack:
@@ -278,7 +320,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                         )
         finally:
             env.close()
-    return {**info, "results": results}
+    return {**info, "results": results, **({"paths": paths} if paths else {})}
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -371,6 +413,28 @@ def markdown(report: dict[str, Any]) -> str:
                     f"{h['policy_z_mean']:+.2f} | {h['policy_xy_norm']:.2f} |"
                 )
             lines.append("")
+        if run.get("paths"):
+            longest = max(int(n) for shares in run["paths"].values() for n in shares)
+            lines += [
+                f"Planned paths ({report['paths']} draws of the training planner per world, with the run's "
+                "semantic graph and planner settings): the share of paths from each start's configuration to "
+                "its goal by number of sub-goals; 1 is the goal itself, more go through stepping stones "
+                "first, so the goal's rollout starts where they left the world (the probe's rollouts above "
+                "are direct).",
+                "",
+                *table_header(
+                    ["start -> goal"], [f"{n} sub-goal{'s' if n > 1 else ''}" for n in range(1, longest + 1)]
+                ),
+                *(
+                    f"| {cell} | "
+                    + " | ".join(
+                        f"{shares.get(str(n), shares.get(n, 0.0)):.3f}" for n in range(1, longest + 1)
+                    )
+                    + " |"
+                    for cell, shares in run["paths"].items()
+                ),
+                "",
+            ]
         for key, n in run["results"].items():
             if "trace" not in n:
                 continue
@@ -418,9 +482,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--trace", action="store_true", help="follow the rollouts from held-over starts step by step"
     )
+    parser.add_argument(
+        "--paths",
+        type=int,
+        default=0,
+        metavar="DRAWS",
+        help="also plan DRAWS training paths per world from each start to its goal with the run's graph, "
+        "and give their lengths (default: 0, none)",
+    )
     args = parser.parse_args(argv)
     if args.rollouts < 1:
         parser.error(f"--rollouts must be at least 1, got {args.rollouts}")
+    if args.paths < 0:
+        parser.error(f"--paths must be 0 (none) or more, got {args.paths}")
     if args.under_gap is not None and not args.under:
         parser.error(f"--under-gap {args.under_gap} needs --under (it sets the gap of those starts)")
     if args.released is not None and (args.released < 1 or not args.under):
@@ -434,6 +508,7 @@ def main(argv: list[str] | None = None) -> int:
         "under_gap": args.under_gap,
         "released": args.released,
         "stack": args.stack,
+        "paths": args.paths,
     }
     write_report("probe_building.py", argv, fields, runs, args.out, markdown)
     return 0

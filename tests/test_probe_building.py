@@ -53,10 +53,31 @@ def test_a_stack_starts_moved_block_is_the_free_one_and_not_held(env: FetchManip
         assert all(achieved[k, lay.above_index(int(moved[k]), b)] == -1 for b in range(3) if b != moved[k])
 
 
+def test_planned_lengths_count_the_stepping_stones_of_the_training_planner() -> None:
+    """With no edge the planner makes one direct attempt (1 sub-goal); with the graph's only route going
+    through a stepping stone, every path has 2 (the stone, then the goal)."""
+    from hme.agent.semantic_graph import SemanticGraph
+    from hme.fetch.episodes import PlannerSettings
+
+    configs = -np.ones((3, 9), dtype=np.int8)  # three 3-block configurations: start, stone, goal
+    configs[1, 0] = 1
+    configs[2, [0, 1]] = 1
+    start, stone, goal = pack_configurations(configs, check=False).tolist()
+    settings = PlannerSettings("graph", 0.5, 5, 10)
+    empty = SemanticGraph()
+    assert probe_building.planned_lengths(empty, settings, configs[:1], configs[2:], 8, 0) == {1: 1.0}
+    graph = SemanticGraph()
+    graph.update_from_rollouts([start, stone], [stone, goal], [stone, goal], [True, True])
+    assert probe_building.planned_lengths(graph, settings, configs[:1], configs[2:], 8, 0) == {2: 1.0}
+    direct = PlannerSettings("direct", 0.5, 5, 10)
+    assert probe_building.planned_lengths(graph, direct, configs[:1], configs[2:], 8, 0) == {1: 1.0}
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["--rollouts", "0"], "--rollouts must be at least 1, got 0"),
+        (["--paths", "-1"], "--paths must be 0 (none) or more, got -1"),
         (["--under-gap", "0.02"], "--under-gap 0.02 needs --under"),
         (["--released", "3"], "--released 3 needs --under"),
     ],
