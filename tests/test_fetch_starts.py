@@ -446,9 +446,10 @@ def test_episodes_with_a_build_goal_pursue_it_and_the_others_draw_from_the_memor
     env.close()
 
 
-def _first_rollout_goals(config: StartsConfig, known: np.ndarray):
-    """One rollout of 32 reset 3-block worlds with ``known`` in the goal memory: (K,) goal keys, (K,) start
-    types and the sampler."""
+def _first_rollout_goals(config: StartsConfig, known: np.ndarray, graph=None):
+    """One rollout of 32 reset 3-block worlds with ``known`` in the goal memory (and, given ``graph``, the
+    graph planner on it; else direct goals): (K,) goals of that rollout, (K,) start types, the sampler and
+    (K,) start configurations (packed)."""
     from hme.agent.goal_memory import GoalMemory
     from hme.agent.semantic_graph import SemanticGraph
     from hme.fetch.episodes import EpisodeRunner, PlannerSettings, Profile
@@ -457,13 +458,15 @@ def _first_rollout_goals(config: StartsConfig, known: np.ndarray):
     memory.add_reached(pack_configurations(known).tolist(), known)
     env = FetchManipulateVectorEnv(32, n_blocks=3, num_threads=1)
     sampler = StartSampler(config, 3, np.random.default_rng(3))
-    runner = EpisodeRunner(env, 2, 2, PlannerSettings("direct", 0.0, 5, 10), "always", starts=sampler)
+    planner = PlannerSettings("direct" if graph is None else "graph", 0.5, 5, 10)
+    runner = EpisodeRunner(env, 2, 2, planner, "always", starts=sampler)
     still = lambda obs, achieved, goal: np.zeros((obs.shape[0], 4), dtype=np.float32)  # noqa: E731
     batches: list = []
-    runner.collect(1, still, memory, SemanticGraph(), np.random.default_rng(0), batches.append, Profile())
+    graph = SemanticGraph() if graph is None else graph
+    runner.collect(1, still, memory, graph, np.random.default_rng(0), batches.append, Profile())
     env.close()
-    _, goals, _ = batches[0].codes()
-    return goals, batches[0].start, sampler
+    starts, goals, _ = batches[0].codes()
+    return goals, batches[0].start, sampler, starts
 
 
 def test_build_goals_known_pursues_only_the_build_goals_the_memory_holds() -> None:
@@ -473,23 +476,46 @@ def test_build_goals_known_pursues_only_the_build_goals_the_memory_holds() -> No
     c1[0, 0] = 1  # one pair close, nothing above: C1
     plain = StartsConfig(stack_held=0.5, pair_held=0.5, build_goals=0.5)
     known_only = StartsConfig(stack_held=0.5, pair_held=0.5, build_goals=0.5, build_goals_known=True)
-    goals, _, sampler = _first_rollout_goals(plain, c1)
+    goals, _, sampler, _ = _first_rollout_goals(plain, c1)
     built = goals != pack_configurations(c1)[0]
     assert built.sum() == sampler.build_goals > 0
     assert "starts/build_goals_withheld" not in sampler.metrics()
 
-    goals_known, _, withholding = _first_rollout_goals(known_only, c1)
+    goals_known, _, withholding, _ = _first_rollout_goals(known_only, c1)
     assert (goals_known == pack_configurations(c1)[0]).all()  # every build goal withheld
     assert withholding.metrics()["starts/build_goals_withheld"] == withholding.build_goals == built.sum()
 
     targets = unpack_configurations(np.unique(goals[built]), 3)  # the same draws, their goals now known
     memory_rows = np.concatenate([c1, targets])
-    goals_all_known, _, pursuing = _first_rollout_goals(known_only, memory_rows)
+    goals_all_known, _, pursuing, _ = _first_rollout_goals(known_only, memory_rows)
     assert (goals_all_known[built] == goals[built]).all()
     assert pursuing.metrics()["starts/build_goals_withheld"] == 0
     state = withholding.state_dict()
     pursuing.load_state_dict(state)
     assert pursuing.build_goals_withheld == built.sum()
+
+
+def test_build_goals_direct_skips_the_planners_stepping_stones() -> None:
+    """Where the graph routes a start to its build goal through a stepping stone, the planned episode's
+    first rollout pursues the stone; with build_goals_direct it pursues the build goal itself, and the
+    episodes drawn from the memory are planned as before."""
+    from hme.agent.semantic_graph import SemanticGraph
+
+    c1 = -np.ones((1, layout(3).dim), dtype=np.int8)
+    c1[0, 0] = 1
+    config = {"stack": 1.0, "stack_of_two": 1.0, "stack_build_goals": 0.5}
+    goals, _, sampler, starts = _first_rollout_goals(StartsConfig(**config), c1)
+    built = goals != pack_configurations(c1)[0]
+    assert built.sum() == sampler.build_goals > 0
+    stone = int(pack_configurations(c1)[0])
+    graph = SemanticGraph()
+    for start, goal in zip(starts[built].tolist(), goals[built].tolist(), strict=True):
+        graph.update_from_rollouts([start, stone], [stone, goal], [stone, goal], [True, True])
+    planned, *_ = _first_rollout_goals(StartsConfig(**config), c1, graph)
+    assert (planned[built] == stone).all()  # the stone first
+    direct, *_ = _first_rollout_goals(StartsConfig(**config, build_goals_direct=True), c1, graph)
+    assert (direct[built] == goals[built]).all()
+    assert (direct[~built] == planned[~built]).all()
 
 
 def test_stack_held_starts_with_no_block_clear_of_the_gripper_start_held() -> None:
@@ -696,9 +722,10 @@ def test_stacks_too_close_to_the_gripper_are_built_two_high() -> None:
         (["trainer.starts.build_goals=1.5"], r"build_goals"),
         (
             ["trainer.starts.build_goals_known=true"],
-            r"build_goals_known=True restricts build goals that are never drawn: starts\.build_goals=0\.0, "
+            r"build_goals_known=True applies to build goals that are never drawn: starts\.build_goals=0\.0, "
             r"starts\.stack_build_goals=0\.0",
         ),
+        (["trainer.starts.build_goals_direct=true"], r"build_goals_direct=True applies to build goals that"),
         (
             ["trainer.starts.stack_build_goals=0.5"],
             r"stack_build_goals=0\.5 sets the goals of starts that are never drawn: starts\.stack=0\.0",

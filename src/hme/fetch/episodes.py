@@ -242,7 +242,8 @@ class EpisodeRunner:
             reset keeps the start type of the episode before. A start drawn with a build goal
             (``starts.build_goals``, ``starts.stack_build_goals``) pursues what it builds from it instead of a
             goal from the memory (a social episode pursues the partner's goal still); with
-            ``starts.build_goals_known`` only where the memory holds that goal.
+            ``starts.build_goals_known`` only where the memory holds that goal, and with
+            ``starts.build_goals_direct`` in one direct rollout instead of along a planned path.
     """
 
     def __init__(
@@ -394,6 +395,10 @@ class EpisodeRunner:
                             if beyond is not None:
                                 at_frontier[i], phase[rows[i]] = beyond
                 paths = plan_paths(start_keys, goal_keys, graph, self.settings, rng)
+                if building.any() and self.starts is not None and self.starts.config.build_goals_direct:
+                    for i in np.flatnonzero(building).tolist():
+                        if goal_keys[i] == self._build_key[rows[i]]:  # not a social episode's goal
+                            paths[i] = [goal_keys[i]]
                 for i, (world, path) in enumerate(zip(rows.tolist(), paths, strict=True)):
                     pending[world] = [at_frontier[i]] if i in at_frontier else path
         return obs

@@ -156,6 +156,11 @@ class StartsConfig(BaseModel):
         "(reached, or given by a partner); otherwise the episode's goal is drawn from the memory as without "
         "build goals (False: every drawn build goal is pursued).",
     )
+    build_goals_direct: bool = Field(
+        False,
+        description="Pursue a build goal in one direct rollout from its start instead of along a path the "
+        "planner draws on the semantic graph (False: planned, as every goal).",
+    )
     grasp_heights: list[float] = Field(
         default_factory=lambda: [0.0],
         min_length=1,
@@ -207,12 +212,13 @@ class StartsConfig(BaseModel):
                 f"starts.stack_build_goals={self.stack_build_goals} sets the goals of starts that are never "
                 f"drawn: starts.stack={self.stack} (must be above 0)"
             )
-        if self.build_goals_known and not self.builds:
-            raise ValueError(
-                "starts.build_goals_known=True restricts build goals that are never drawn: "
-                f"starts.build_goals={self.build_goals}, starts.stack_build_goals={self.stack_build_goals} "
-                "(one must be above 0)"
-            )
+        for name in ("build_goals_known", "build_goals_direct"):
+            if getattr(self, name) and not self.builds:
+                raise ValueError(
+                    f"starts.{name}=True applies to build goals that are never drawn: "
+                    f"starts.build_goals={self.build_goals}, starts.stack_build_goals="
+                    f"{self.stack_build_goals} (one must be above 0)"
+                )
         return self
 
     @property
