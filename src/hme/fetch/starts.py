@@ -353,7 +353,7 @@ class StartSampler:
         with ``build_goals_known`` those whose goal the memory holds (``known``); counts the others."""
         if not self.config.build_goals_known:
             return building
-        pursued = building & known
+        pursued: np.ndarray = np.logical_and(building, known)
         self.build_goals_withheld += int(building.sum() - pursued.sum())
         return pursued
 
