@@ -232,12 +232,11 @@ def main() -> None:
             raise SystemExit(
                 f"error: --blocks 3 needs 3-block runs; no sr_nontrivial/S3 in {', '.join(missing)}"
             )
-    lines = (table_3blocks if args.blocks == 3 else table)(
-        args.label or [run.name for run in args.runs], runs
-    )
+    labels = args.label or [run.name for run in args.runs]
+    lines = (table_3blocks if args.blocks == 3 else table)(labels, runs)
     print("\n".join(lines))
     if args.figure:
-        figure_3blocks(args.label or [run.name for run in args.runs], args.runs, up_to, args.figure)
+        figure_3blocks(labels, args.runs, up_to, args.figure)
         print(f"figure: {args.figure}")
     if args.out:
         command = shlex.join(["python", "benchmarks/lifting_compare.py", *sys.argv[1:]])

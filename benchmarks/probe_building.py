@@ -259,10 +259,9 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
         env = FetchManipulateVectorEnv(args.rollouts, n_blocks=3, num_threads=1, on_table_z=on_table_z)
         results: dict[str, Any] = {}
         paths: dict[str, dict[int, float]] = {}
+        probed = {start: build for start, build in BUILDS.items() if start != "stack" or args.stack}
         try:
-            for start, (class_name, _) in BUILDS.items() if args.paths else ():
-                if start == "stack" and not args.stack:
-                    continue
+            for start, (class_name, _) in probed.items() if args.paths else ():
                 placed, goals, _, _ = held_over_goals(
                     env, start, args.seed, on_table_z, args.under, args.under_gap
                 )
@@ -276,9 +275,7 @@ def probe_run(run_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
                     args.seed,
                 )
             for policy in POLICIES:
-                for start, (class_name, _) in BUILDS.items():
-                    if start == "stack" and not args.stack:
-                        continue
+                for start, (class_name, _) in probed.items():
                     # coplanar starts towards a stack start's goals: the stack_held rows' coplanar->S3
                     for from_start in (start,) if start == "stack" else (start, "coplanar"):
                         began = time.perf_counter()
@@ -414,7 +411,7 @@ def markdown(report: dict[str, Any]) -> str:
                 )
             lines.append("")
         if run.get("paths"):
-            longest = max(int(n) for shares in run["paths"].values() for n in shares)
+            longest = max(max(shares) for shares in run["paths"].values())
             lines += [
                 f"Planned paths ({report['paths']} draws of the training planner per world, with the run's "
                 "semantic graph and planner settings): the share of paths from each start's configuration to "
@@ -427,9 +424,7 @@ def markdown(report: dict[str, Any]) -> str:
                 ),
                 *(
                     f"| {cell} | "
-                    + " | ".join(
-                        f"{shares.get(str(n), shares.get(n, 0.0)):.3f}" for n in range(1, longest + 1)
-                    )
+                    + " | ".join(f"{shares.get(n, 0.0):.3f}" for n in range(1, longest + 1))
                     + " |"
                     for cell, shares in run["paths"].items()
                 ),

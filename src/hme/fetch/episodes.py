@@ -395,10 +395,11 @@ class EpisodeRunner:
                             if beyond is not None:
                                 at_frontier[i], phase[rows[i]] = beyond
                 paths = plan_paths(start_keys, goal_keys, graph, self.settings, rng)
-                if building.any() and self.starts is not None and self.starts.config.build_goals_direct:
-                    for i in np.flatnonzero(building).tolist():
-                        if goal_keys[i] == self._build_key[rows[i]]:  # not a social episode's goal
-                            paths[i] = [goal_keys[i]]
+                if self.starts is not None and self.starts.config.build_goals_direct:
+                    # build goals a social episode did not replace: one direct rollout each
+                    direct = building & (np.asarray(goal_keys, dtype=np.int64) == self._build_key[rows])
+                    for i in np.flatnonzero(direct).tolist():
+                        paths[i] = [goal_keys[i]]
                 for i, (world, path) in enumerate(zip(rows.tolist(), paths, strict=True)):
                     pending[world] = [at_frontier[i]] if i in at_frontier else path
         return obs
